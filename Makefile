@@ -1,0 +1,43 @@
+# flapping_flight: every target bootstraps .venv first (idempotent; re-runs only when the lock,
+# setup.py or package.xml changed). Needs nothing but Python 3.11 on the machine.
+PYTHON ?= python3.11
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.flapping_flight-installed
+PIP_VERSION := 26.3
+PYTEST_ARGS ?=
+
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
+
+.PHONY: all venv test demo bench lint lock clean
+
+all: test
+
+$(VPY):
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): $(VPY) requirements.lock setup.py package.xml
+	$(VPY) -m pip install --quiet --disable-pip-version-check pip==$(PIP_VERSION)
+	$(VPY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(VPY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	$(VPY) -m pytest $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(VPY) -m pytest test/test_lint.py
+
+bench: $(STAMP)
+	@for b in bench/*.py; do echo "== $$b"; $(VPY) $$b || exit 1; done
+
+lock: $(VPY)
+	$(VPY) -m pip install --quiet pip==$(PIP_VERSION)
+	$(VPY) -m pip install --quiet -r requirements.in
+	$(VPY) -m pip freeze --exclude-editable | sed 's/+cpu$$//' > requirements.lock
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info

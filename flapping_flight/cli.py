@@ -1,0 +1,43 @@
+"""The `flapping-flight` command: one subcommand per feature, each imported only when used.
+
+A feature registers itself by adding one line to `COMMANDS`: the subcommand name, the module
+that provides it, and a one-line help. That module defines ``add_arguments(parser)`` and
+``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Return the argument parser; import the module of `only` (or of every command)."""
+    parser = argparse.ArgumentParser(
+        prog='flapping-flight',
+        description='Flight stack and simulator of the flapping-wing hummingbird robot.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+    for name, (module, help_text) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp.set_defaults(_module=module)
+        if only in (None, name):
+            importlib.import_module(module).add_arguments(sp)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; return the process exit code."""
+    argv = sys.argv[1:] if argv is None else argv
+    first = next((a for a in argv if not a.startswith('-')), None)
+    only = first if first in COMMANDS else '<none>'
+    args = build_parser(only).parse_args(argv)
+    return int(importlib.import_module(args._module).run(args) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

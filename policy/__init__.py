@@ -1,0 +1,1 @@
+"""Escape-maneuver residual policy: environment, training, evaluation and the policy node."""

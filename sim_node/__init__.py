@@ -1,0 +1,1 @@
+"""Plant side of flapping_flight: the MuJoCo simulator, sensor models and the hardware link."""
