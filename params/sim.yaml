@@ -51,7 +51,7 @@
         period_substeps: 10         # 1 kHz
         field_world: [2.0e-5, 0.0, -4.8e-5]  # T, Earth field in W (x north, z up)
         noise_std: 5.0e-7           # T per sample
-        hard_iron_std: 1.0e-6       # T, per-run hard-iron offset draw
+        hard_iron_std: 2.0e-7       # T, per-run residual hard-iron offset after calibration
       mocap:
         period_substeps: 50         # 200 Hz
         latency_samples: 5          # whole mocap periods between capture and delivery (25 ms)
