@@ -1,3 +1,6 @@
-"""flapping_flight: onboard flight stack of the 12 g flapping-wing robot (pure cores + rclpy shells)."""
+"""flapping_flight: the onboard flight stack of the 12 g flapping-wing robot.
+
+Pure algorithm cores, and thin rclpy shells around them.
+"""
 
 __version__ = '0.1.0'

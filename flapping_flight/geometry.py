@@ -67,7 +67,7 @@ def rot_to_euler(rot: npt.ArrayLike) -> FloatArray:
     m = np.asarray(rot, dtype=float)
     roll = math.atan2(m[2, 1], m[2, 2])
     pitch = math.asin(max(-1.0, min(1.0, -m[2, 0])))
-    yaw = math.atan2(m[1, 0], m[0, 0])
+    yaw = wrap_angle(math.atan2(m[1, 0], m[0, 0]))
     return np.array([roll, pitch, yaw])
 
 
@@ -118,7 +118,9 @@ def quat_angle(a: npt.ArrayLike, b: npt.ArrayLike) -> float:
 
 
 def wrap_angle(angle: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
+    """Wrap an angle to (-pi, pi] (an angle already there is returned unchanged)."""
+    if -math.pi < angle <= math.pi:
+        return angle
     wrapped = math.fmod(angle + math.pi, 2.0 * math.pi)
     if wrapped <= 0.0:
         wrapped += 2.0 * math.pi
@@ -126,6 +128,6 @@ def wrap_angle(angle: float) -> float:
 
 
 def heading(rot: npt.ArrayLike) -> float:
-    """Return the heading (Z-Y-X yaw, rad in (-pi, pi]) of R_WB."""
+    """Return the Z-Y-X yaw of R_WB, the heading: rad in (-pi, pi]."""
     m = np.asarray(rot)
-    return math.atan2(m[1, 0], m[0, 0])
+    return wrap_angle(math.atan2(m[1, 0], m[0, 0]))
