@@ -12,6 +12,7 @@ import importlib
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
+    'identify': ('sim_node.identify', 'identify the force map in simulation (torso held)'),
 }
 
 

@@ -1,0 +1,126 @@
+"""IMU, magnetometer and motion-capture models sampled from the plant's substep snapshots.
+
+Fixes over the authors' simulator (MODEL.md 6, 11): the accelerometer measures specific force
+(gravity included) like a real IMU unless the 'flappy' model is chosen; the magnetometer sees the
+Earth field; the mocap delay is a whole number of samples and its delay line starts filled with
+the true initial state (bug B3), so the first deliveries report where the robot really is.
+Every random draw comes from the generator given at `reset`. ROS-free.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+import math
+
+import numpy as np
+
+from flapping_flight.datatypes import ImuSample, MagSample, MocapSample, SensorBatch
+from flapping_flight.geometry import euler_to_quat, rot_to_euler
+
+from ..plant.config import SensorConfig
+from ..plant.kernel import COL
+
+
+class SensorSuite:
+    """All sensors of one plant, sampled at whole substeps (global substep counter k)."""
+
+    def __init__(self, cfg: SensorConfig, gravity: float, dt: float) -> None:
+        self.cfg = cfg
+        self.dt = dt
+        self._g_world = np.array([0.0, 0.0, -gravity])
+        self._field_world = np.array(cfg.mag.field_world)
+        self._pending: deque[tuple[int, MocapSample | None]] = deque()
+        self._dropouts: list[tuple[float, float]] = []
+        self.noise = True
+        self.gyro_bias = np.zeros(3)
+        self.accel_bias = np.zeros(3)
+        self.hard_iron = np.zeros(3)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator, com: np.ndarray, rot: np.ndarray,
+              noise: bool = True) -> None:
+        """Draw the per-run biases and fill the mocap delay line with the initial pose."""
+        self._rng = rng
+        self.noise = noise
+        imu, mag = self.cfg.imu, self.cfg.mag
+        scale = 1.0 if noise else 0.0
+        self.gyro_bias = rng.normal(0.0, 1.0, 3) * np.array(imu.gyro_bias_std) * scale
+        self.accel_bias = rng.normal(0.0, 1.0, 3) * np.array(imu.accel_bias_std) * scale
+        self.hard_iron = rng.normal(0.0, mag.hard_iron_std, 3) * scale
+        self._pending.clear()
+        self._dropouts = []
+        mc = self.cfg.mocap
+        for n in range(mc.latency_samples, 0, -1):
+            k = -n * mc.period_substeps
+            self._capture(k, com, rot)
+
+    def add_dropout(self, t_start: float, t_end: float) -> None:
+        """Lose every mocap capture with t_start <= t_capture < t_end [s]."""
+        self._dropouts.append((t_start, t_end))
+
+    def _capture(self, k: int, com: np.ndarray, rot: np.ndarray) -> None:
+        mc = self.cfg.mocap
+        t = k * self.dt
+        lost = any(a <= t < b for a, b in self._dropouts) or (
+            mc.dropout_probability > 0.0 and self._rng.random() < mc.dropout_probability)
+        arrival = k + mc.latency_samples * mc.period_substeps
+        if lost:
+            self._pending.append((arrival, None))
+            return
+        pos = np.array(com, dtype=float)
+        rpy = rot_to_euler(rot)
+        if self.noise:
+            pos = pos + self._rng.normal(0.0, mc.position_noise_std, 3)
+            rpy = rpy + self._rng.normal(0.0, mc.angle_noise_std, 3)
+        quat = euler_to_quat(*rpy)
+        self._pending.append((arrival, MocapSample(t_capture=t, t_arrival=arrival * self.dt,
+                                                   position=pos, quat=quat)))
+
+    def sample(self, k0: int, snap: np.ndarray) -> SensorBatch:
+        """Return the samples due in substeps [k0, k0 + len(snap)) from the snapshot rows."""
+        cfg = self.cfg
+        batch = SensorBatch()
+        n = snap.shape[0]
+        rng = self._rng
+        noise = 1.0 if self.noise else 0.0
+        for i in range(n):
+            k = k0 + i
+            t = k * self.dt
+            row = snap[i]
+            if k % cfg.imu.period_substeps == 0 or k % cfg.mag.period_substeps == 0:
+                rot = row[COL['rot']].reshape(3, 3)
+            if k % cfg.imu.period_substeps == 0:
+                omega = row[COL['omega']]
+                acc = row[COL['acc_origin']]
+                if cfg.imu.accel_model == 'physical':
+                    accel = rot.T @ (acc - self._g_world)
+                else:
+                    v_body = rot.T @ row[COL['vel_origin']]
+                    accel = rot.T @ acc - np.cross(omega, v_body)
+                gyro = omega + self.gyro_bias + noise * rng.normal(
+                    0.0, cfg.imu.gyro_noise_std, 3)
+                accel = accel + self.accel_bias + noise * rng.normal(
+                    0.0, cfg.imu.accel_noise_std, 3)
+                batch.imu.append(ImuSample(t=t, gyro=gyro, accel=accel))
+            if k % cfg.mag.period_substeps == 0:
+                field = rot.T @ self._field_world + self.hard_iron + noise * rng.normal(
+                    0.0, cfg.mag.noise_std, 3)
+                batch.mag.append(MagSample(t=t, field=field))
+            if k % cfg.mocap.period_substeps == 0:
+                self._capture(k, row[COL['com']], row[COL['rot']].reshape(3, 3))
+            while self._pending and self._pending[0][0] <= k:
+                _, sample = self._pending.popleft()
+                if sample is not None:
+                    batch.mocap.append(sample)
+        return batch
+
+    @property
+    def mocap_latency(self) -> float:
+        """Capture-to-delivery delay of every mocap sample [s]."""
+        mc = self.cfg.mocap
+        return mc.latency_samples * mc.period_substeps * self.dt
+
+
+def tilt_angle(rot: np.ndarray) -> float:
+    """Return the angle between body z and world z [rad]."""
+    return math.acos(max(-1.0, min(1.0, float(rot[2, 2]))))
