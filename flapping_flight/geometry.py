@@ -131,3 +131,18 @@ def heading(rot: npt.ArrayLike) -> float:
     """Return the Z-Y-X yaw of R_WB, the heading: rad in (-pi, pi]."""
     m = np.asarray(rot)
     return wrap_angle(math.atan2(m[1, 0], m[0, 0]))
+
+
+def quat_to_euler_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Return (roll, pitch, yaw) in rad of a quaternion given as four floats, without numpy.
+
+    The hot-path twin of `quat_to_euler` (same Z-Y-X extraction, yaw in (-pi, pi]); the
+    quaternion need not be exactly unit (the rotation-matrix entries are taken in homogeneous
+    form and divided by the squared norm).
+    """
+    n2 = w * w + x * x + y * y + z * z
+    r31 = 2.0 * (x * z - w * y) / n2
+    roll = math.atan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z)
+    pitch = math.asin(max(-1.0, min(1.0, -r31)))
+    yaw = wrap_angle(math.atan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z))
+    return roll, pitch, yaw
