@@ -34,10 +34,25 @@ lint: $(STAMP)
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(VPY) $$b || exit 1; done
 
+# `pip freeze` also lists the egg-info folders that the ros-* wheels carry for the ROS packages
+# inside them (std_msgs==5.3.6, rclpy==7.1.5, ...): they are not PyPI distributions and have no
+# RECORD, so keep only what pip installed. The +cpu local version of the torch wheel goes too.
+define LOCK_FILTER
+import importlib.metadata as md, sys
+for line in sys.stdin:
+    name = line.split('==')[0].split(' @ ')[0].strip()
+    if md.distribution(name).read_text('RECORD') is not None:
+        sys.stdout.write(line)
+endef
+export LOCK_FILTER
+
 lock: $(VPY)
 	$(VPY) -m pip install --quiet pip==$(PIP_VERSION)
 	$(VPY) -m pip install --quiet -r requirements.in
-	$(VPY) -m pip freeze --exclude-editable | sed 's/+cpu$$//' > requirements.lock
+	$(VPY) -m pip freeze --exclude-editable > requirements.lock.tmp
+	$(VPY) -c "$$LOCK_FILTER" < requirements.lock.tmp | sed 's/+cpu$$//' > requirements.lock.new
+	rm requirements.lock.tmp
+	mv requirements.lock.new requirements.lock
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

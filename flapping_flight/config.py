@@ -166,6 +166,10 @@ def build(cls: type[T], mapping: Any, source: str, prefix: str = '') -> T:
         raise ConfigError(source, prefix.rstrip('.') or '<root>', 'expected a mapping')
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name in mapping:
+        if not isinstance(name, str):
+            raise ConfigError(source, f'{prefix}{name}', 'key is not a string (YAML reads '
+                              'unquoted on/off/yes/no as booleans and digits as numbers)')
     unknown = sorted(set(mapping) - set(fields))
     if unknown:
         raise ConfigError(source, prefix + unknown[0],
