@@ -36,7 +36,8 @@ def test_pep257(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[s
     cfg.read(SETUP_CFG)
     section = cfg['pydocstyle']
     ignores = [code.strip() for code in section['add-ignore'].split(',') if code.strip()]
-    rc = pep257_main(argv=['--convention', section['convention'], '--add-ignore', *ignores,
-                           *_paths()])
+    # Paths first: --add-ignore takes every argument after it.
+    rc = pep257_main(argv=[*_paths(), '--convention', section['convention'],
+                           '--add-ignore', *ignores])
     problems = capsys.readouterr().err  # ament_pep257 prints one line per problem there
     assert rc == 0, 'pep257 found problems:\n' + problems
