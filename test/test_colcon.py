@@ -1,9 +1,10 @@
 """The package works for colcon users: a colcon build lays out what ``ros2 run`` looks for.
 
 The source is copied into a temporary workspace ``src/`` and built there with colcon-core and
-colcon-ros (from the venv; no ROS installation needed). colcon runs as ``python -c`` on this
-interpreter so its extensions come from this environment's entry points, with ``COLCON_HOME``
-pointing into the temporary folder so no user defaults (``~/.colcon/defaults.yaml``) apply.
+colcon-ros (from the venv; no ROS installation needed). colcon runs as ``python -m colcon`` on
+this interpreter, so its extensions come from this environment's entry points and the installed
+scripts get this interpreter in their shebang, with ``COLCON_HOME`` pointing into the temporary
+folder so no user defaults (``~/.colcon/defaults.yaml``) apply.
 """
 
 import json
@@ -23,7 +24,6 @@ RUN_TIMEOUT = 60.0
 # Top-level folders of the source tree that are not part of the package.
 NOT_SOURCE = {'.git', '.venv', '.pytest_cache', 'build', 'install', 'log', 'bags', 'out'}
 
-COLCON = 'import sys; from colcon_core.command import main; sys.exit(main())'
 SCRIPTS = ('import json; from distutils.core import run_setup; '
            "print(json.dumps(run_setup('setup.py', stop_after='init').entry_points))")
 # What `ros2 run flapping_flight <exe>` does: find the prefix through the ament index, then
@@ -46,9 +46,9 @@ def _ignore(folder: str, names: list[str]) -> set[str]:
 
 
 def _clean_env(tmp: Path) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(('COLCON_', 'AMENT_')) and k not in ('PYTHONPATH',
-                                                                    'CMAKE_PREFIX_PATH')}
+    # No COLCON_* setting of the caller (defaults file, home, prefix path) reaches the build;
+    # a sourced ROS environment (PYTHONPATH, AMENT_PREFIX_PATH) is kept.
+    env = {k: v for k, v in os.environ.items() if not k.startswith('COLCON_')}
     env['COLCON_HOME'] = str(tmp / 'colcon_home')
     env['PYTHONDONTWRITEBYTECODE'] = '1'
     return env
@@ -69,7 +69,7 @@ def colcon_build(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     shutil.copytree(ROOT, src, ignore=_ignore, symlinks=True)
     paths = {'ws': tmp, 'src': src, 'build': tmp / 'build', 'install': tmp / 'install',
              'log': tmp / 'log'}
-    cmd = [sys.executable, '-c', COLCON, '--log-base', str(paths['log']), 'build',
+    cmd = [sys.executable, '-m', 'colcon', '--log-base', str(paths['log']), 'build',
            '--base-paths', str(tmp / 'src'), '--build-base', str(paths['build']),
            '--install-base', str(paths['install']), '--executor', 'sequential',
            '--event-handlers', 'console_direct+']
@@ -87,8 +87,8 @@ def _sourced_env(paths: dict[str, Path]) -> dict[str, str]:
     prefix = paths['prefix']
     site = prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}'
     env = _clean_env(paths['ws'])
-    env['AMENT_PREFIX_PATH'] = str(prefix)
-    env['PYTHONPATH'] = str(site / 'site-packages')
+    for var, path in (('AMENT_PREFIX_PATH', prefix), ('PYTHONPATH', site / 'site-packages')):
+        env[var] = os.pathsep.join(p for p in (str(path), env.get(var)) if p)
     return env
 
 
