@@ -52,7 +52,9 @@ lock: $(VPY)
 	$(VPY) -m pip freeze --exclude-editable > requirements.lock.tmp
 	$(VPY) -c "$$LOCK_FILTER" < requirements.lock.tmp | sed 's/+cpu$$//' > requirements.lock.new
 	rm requirements.lock.tmp
-	mv requirements.lock.new requirements.lock
+	@# Replace the lock only when it changed (its date is what triggers a reinstall).
+	if cmp -s requirements.lock.new requirements.lock; then rm requirements.lock.new; \
+	else mv requirements.lock.new requirements.lock; fi
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
