@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .plant import load_plant_config, Plant, PlantConfig
-from .plant.kernel import COL
+from .plant.physics import COL
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class ForceMap:
     tau_y0: float
     k_tz: float
     tau_z0: float
-    hover_amplitude: float
+    hover_amplitude: float  # where the measured lift curve crosses the weight [V]
 
 
 def _fit(x: list[float], y: list[float]) -> tuple[float, float]:
@@ -140,7 +140,7 @@ def identify(cfg: PlantConfig, hover: float = 10.0,
     k_tz, tz0 = _fit(list(delta_sigma), yaw)
     weight = cfg.vehicle.mass * cfg.sim.gravity
     fmap = ForceMap(k_fz=k_fz, v_s=v_s, k_tx=k_tx, tau_x0=tx0, k_ty=k_ty, tau_y0=ty0, k_tz=k_tz,
-                    tau_z0=tz0, hover_amplitude=v_s + weight / k_fz)
+                    tau_z0=tz0, hover_amplitude=float(np.interp(weight, lifts, lift_voltages)))
     return fmap, runs
 
 

@@ -77,6 +77,11 @@ class Motor:
         """Reflected rotor inertia on the stroke joint, N^2 eta J_m [kg m^2]."""
         return self.gear_ratio ** 2 * self.efficiency * self.rotor_inertia
 
+    @property
+    def output_friction(self) -> float:
+        """Coulomb friction reflected on the stroke joint, N eta f_m [N m]."""
+        return self.gear_ratio * self.efficiency * self.friction
+
 
 @dataclass(frozen=True, slots=True)
 class Drive:

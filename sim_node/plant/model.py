@@ -10,9 +10,8 @@ from __future__ import annotations
 
 from xml.sax.saxutils import quoteattr
 
-import mujoco
-
 from flapping_flight.interfaces import WING_JOINTS
+import mujoco
 
 from .config import Link, PlantConfig, VehicleConfig
 
@@ -23,20 +22,23 @@ TORSO_GEOM = 'torso_box'
 FLOOR_GEOM = 'floor'
 
 
+def _f(value: float) -> str:
+    return repr(float(value))
+
+
 def _v(values) -> str:
-    return ' '.join(repr(float(x)) for x in values)
+    return ' '.join(_f(x) for x in values)
 
 
 def _inertial(link: Link) -> str:
-    return (f'<inertial pos="{_v(link.com)}" mass="{link.mass!r}" '
+    return (f'<inertial pos="{_v(link.com)}" mass="{_f(link.mass)}" '
             f'fullinertia="{_v(link.inertia)}"/>')
 
 
 def _side(vehicle: VehicleConfig, left: bool, limit_attrs: str) -> str:
     s = 1.0 if left else -1.0
     name = 'left' if left else 'right'
-    stroke_j, rotate_j = (WING_JOINTS[0], WING_JOINTS[1]) if left else (WING_JOINTS[2],
-                                                                       WING_JOINTS[3])
+    stroke_j, rotate_j = WING_JOINTS[0:2] if left else WING_JOINTS[2:4]
     st, rot, geo = vehicle.stroke, vehicle.rotate, vehicle.geometry
     stiffness = st.stiffness_left if left else st.stiffness_right
     mid = st.mid_left if left else st.mid_right
@@ -48,21 +50,23 @@ def _side(vehicle: VehicleConfig, left: bool, limit_attrs: str) -> str:
     wing_pos = (0.0, s * 0.5 * (span_lo + span_hi), 0.5 * (z_lo + z_hi))
     wing_size = (geo.wing_thickness, 0.5 * (span_hi - span_lo), 0.5 * (z_hi - z_lo))
     hinge = (0.0, s * vehicle.hinge.shoulder_width, vehicle.hinge.stroke_plane_offset)
-    return f'''
+    return f"""
       <body name="{name}_leading_edge" pos="{_v(hinge)}">
-        <joint name="{stroke_j}" type="hinge" axis="0 0 {s!r}" range="{st.lower!r} {st.upper!r}"
-               stiffness="{stiffness!r}" springref="{mid!r}" damping="{st.damping!r}"
-               frictionloss="{st.friction!r}" armature="{vehicle.motor.armature!r}"
+        <joint name="{stroke_j}" type="hinge" axis="0 0 {_f(s)}"
+               range="{_f(st.lower)} {_f(st.upper)}"
+               stiffness="{_f(stiffness)}" springref="{_f(mid)}" damping="{_f(st.damping)}"
+               frictionloss="{_f(st.friction + vehicle.motor.output_friction)}"
+               armature="{_f(vehicle.motor.armature)}"
                {limit_attrs}/>
         {_inertial(le)}
         <body name="{name}_wing">
-          <joint name="{rotate_j}" type="hinge" axis="0 1 0" range="{lower!r} {upper!r}"
-                 damping="{rot.damping!r}" frictionloss="{rot.friction!r}" {limit_attrs}/>
+          <joint name="{rotate_j}" type="hinge" axis="0 1 0" range="{_f(lower)} {_f(upper)}"
+                 damping="{_f(rot.damping)}" frictionloss="{_f(rot.friction)}" {limit_attrs}/>
           {_inertial(wing)}
           <geom name="{name}_wing" type="box" pos="{_v(wing_pos)}" size="{_v(wing_size)}"
                 rgba="0.8 0.8 0.9 0.6"/>
         </body>
-      </body>'''
+      </body>"""
 
 
 def build_mjcf(cfg: PlantConfig, fixed_base: bool = False, base_height: float = 0.5) -> str:
@@ -81,7 +85,7 @@ def build_mjcf(cfg: PlantConfig, fixed_base: bool = False, base_height: float = 
     """
     v, sim = cfg.vehicle, cfg.sim
     geo = v.geometry
-    limit_attrs = (f'limited="true" solreflimit="{sim.limit_timeconst!r} 1" '
+    limit_attrs = (f'limited="true" solreflimit="{_f(sim.limit_timeconst)} 1" '
                    f'solimplimit="{_v(sim.limit_impedance)}"')
     box_half = (geo.torso_box_half[0], geo.torso_box_half[1],
                 0.5 * (geo.torso_box_z[1] - geo.torso_box_z[0]))
@@ -95,16 +99,17 @@ def build_mjcf(cfg: PlantConfig, fixed_base: bool = False, base_height: float = 
     if sim.ground.enabled and not fixed_base:
         ground = sim.ground
         floor = (f'<geom name="{FLOOR_GEOM}" type="plane" size="10 10 0.1" '
-                 f'pos="0 0 {ground.height!r}" rgba="0.3 0.35 0.3 1"/>')
-        contact = (f'friction="{ground.friction!r} 0.005 0.0001" '
-                   f'solref="{ground.timeconst!r} 1" condim="3"')
+                 f'pos="0 0 {_f(ground.height)}" rgba="0.3 0.35 0.3 1"/>')
+        contact = (f'friction="{_f(ground.friction)} 0.005 0.0001" '
+                   f'solref="{_f(ground.timeconst)} 1" condim="3"')
         pairs = '\n'.join(
             f'    <pair geom1="{FLOOR_GEOM}" geom2="{g}" {contact}/>'
             for g in (BASE_GEOM, TORSO_GEOM) + WING_GEOMS)
     pairs += f'\n    <pair geom1="{WING_GEOMS[0]}" geom2="{WING_GEOMS[1]}" condim="1"/>'
-    return f'''<mujoco model={quoteattr(v.name)}>
+    return f"""<mujoco model={quoteattr(v.name)}>
   <compiler angle="radian" inertiafromgeom="false"/>
-  <option timestep="{sim.timestep!r}" integrator="{sim.integrator}" gravity="0 0 {-gravity!r}"/>
+  <option timestep="{_f(sim.timestep)}" integrator="{sim.integrator}"
+          gravity="0 0 {_f(-gravity)}"/>
   <default>
     <geom contype="0" conaffinity="0"/>
   </default>
@@ -115,7 +120,7 @@ def build_mjcf(cfg: PlantConfig, fixed_base: bool = False, base_height: float = 
       {_inertial(v.torso)}
       <geom name="{TORSO_GEOM}" type="box" pos="{_v(box_pos)}" size="{_v(box_half)}"
             rgba="0.2 0.2 0.25 1"/>
-      <geom name="{BASE_GEOM}" type="box" pos="0 0 {geo.base_z!r}" size="{_v(base_size)}"
+      <geom name="{BASE_GEOM}" type="box" pos="0 0 {_f(geo.base_z)}" size="{_v(base_size)}"
             rgba="0.5 0.4 0.3 1"/>
       {_side(v, True, limit_attrs)}
       {_side(v, False, limit_attrs)}
@@ -125,7 +130,7 @@ def build_mjcf(cfg: PlantConfig, fixed_base: bool = False, base_height: float = 
 {pairs}
   </contact>
 </mujoco>
-'''
+"""
 
 
 def build_model(cfg: PlantConfig, fixed_base: bool = False,

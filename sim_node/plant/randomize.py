@@ -13,7 +13,8 @@ _MIN_MASS_FACTOR = 0.2
 
 
 def _scaled(link: Link, k: float) -> Link:
-    return replace(link, mass=link.mass * k, inertia=tuple(i * k for i in link.inertia))
+    return replace(link, mass=float(link.mass * k),
+                   inertia=tuple(float(i * k) for i in link.inertia))
 
 
 def randomize_vehicle(vehicle: VehicleConfig, cfg: RandomizationConfig,
@@ -32,18 +33,18 @@ def randomize_vehicle(vehicle: VehicleConfig, cfg: RandomizationConfig,
     k_res = 1.0 + np.abs(rng.normal(0.0, cfg.resistance_std, 2))
     return replace(
         vehicle,
-        stroke=replace(st, stiffness_left=st.stiffness_left * k_spring[0],
-                       stiffness_right=st.stiffness_right * k_spring[1],
+        stroke=replace(st, stiffness_left=float(st.stiffness_left * k_spring[0]),
+                       stiffness_right=float(st.stiffness_right * k_spring[1]),
                        mid_left=float(mids[0]), mid_right=float(mids[1])),
-        rotate=replace(rot, lower_left=rot.lower_left * k_limit[0],
-                       upper_left=rot.upper_left * k_limit[1],
-                       lower_right=rot.lower_right * k_limit[2],
-                       upper_right=rot.upper_right * k_limit[3]),
+        rotate=replace(rot, lower_left=float(rot.lower_left * k_limit[0]),
+                       upper_left=float(rot.upper_left * k_limit[1]),
+                       lower_right=float(rot.lower_right * k_limit[2]),
+                       upper_right=float(rot.upper_right * k_limit[3])),
         torso=_scaled(vehicle.torso, k_mass[0]),
         leading_edge_left=_scaled(vehicle.leading_edge_left, k_mass[1]),
         leading_edge_right=_scaled(vehicle.leading_edge_right, k_mass[2]),
         wing_left=_scaled(vehicle.wing_left, k_mass[3]),
         wing_right=_scaled(vehicle.wing_right, k_mass[4]),
-        motor=replace(mot, resistance_left=mot.resistance_left * k_res[0],
-                      resistance_right=mot.resistance_right * k_res[1]),
+        motor=replace(mot, resistance_left=float(mot.resistance_left * k_res[0]),
+                      resistance_right=float(mot.resistance_right * k_res[1])),
     )

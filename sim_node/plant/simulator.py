@@ -8,7 +8,7 @@ This is what the sim node, the closed-loop tests, the robot emulator and the tra
     result.sensors.imu, result.sensors.mocap, result.state.position, ...
 
 One `step` integrates `sim.substeps` MuJoCo steps (20 x 0.1 ms by default) with the drive,
-motor and quasi-steady aerodynamics evaluated every substep (`kernel.run_tick`).
+motor and quasi-steady aerodynamics evaluated every substep (`physics.run_tick`).
 """
 
 from __future__ import annotations
@@ -16,18 +16,15 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 import math
 
+from flapping_flight.datatypes import SensorBatch, TrueState
+from flapping_flight.geometry import euler_to_rot, quat_to_rot, rot_to_quat
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from flapping_flight.datatypes import SensorBatch, TrueState
-from flapping_flight.geometry import euler_to_rot, quat_to_rot, rot_to_quat
-
-from . import kernel
-from .aero import pack_aero_params
+from . import physics
 from .config import PlantConfig, VehicleConfig
 from .model import BASE_GEOM, build_model, FLOOR_GEOM
-from .motor import pack_motor_params
 from .randomize import randomize_vehicle
 from ..sensors.models import SensorSuite, tilt_angle
 
@@ -46,7 +43,7 @@ class TickResult:
 
     sensors: samples due during the tick; state: ground truth at the tick's end; command: the
     command actually applied (after clamping and actuation noise); snapshot: (substeps, width)
-    per-substep true state, columns in `kernel.COL` (a view, overwritten by the next tick).
+    per-substep true state, columns in `physics.COL` (a view, overwritten by the next tick).
     """
 
     sensors: SensorBatch
@@ -75,7 +72,8 @@ class Plant:
         self._cmd_lo = np.array(cfg.sim.command.lower)
         self._cmd_hi = np.array(cfg.sim.command.upper)
         self._act_std = np.array(cfg.sim.actuation_noise.std)
-        self._snap = np.zeros((self.n_sub, kernel.SNAPSHOT_WIDTH))
+        self._snap = np.zeros((self.n_sub, physics.SNAPSHOT_WIDTH))
+        self._out = np.zeros(physics.FINAL_WIDTH)
         self._cmd = np.zeros(4)
         self.sensors = SensorSuite(cfg.sensors, cfg.sim.gravity, self.dt)
         self.clamped_commands = 0
@@ -134,8 +132,8 @@ class Plant:
         self.model = build_model(cfg, self.fixed_base, self.base_height)
         self.data = mujoco.MjData(self.model)
         m, d = self.model, self.data
-        self._aero_p = pack_aero_params(vehicle.aero, vehicle.hinge)
-        self._motor_p = pack_motor_params(vehicle.motor)
+        self._aero_p = physics.pack_aero_params(vehicle.aero, vehicle.hinge)
+        self._motor_p = physics.pack_motor_params(vehicle.motor)
         self._drive_p = np.array([vehicle.drive.frequency, vehicle.drive.voltage_limit,
                                   vehicle.motor.resistance_left,
                                   vehicle.motor.resistance_right])
@@ -208,15 +206,15 @@ class Plant:
         self._cmd[:] = cmd
         m, d = self.model, self.data
         k0 = self.k
-        kernel.run_tick(m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_constraint,
-                        d.xpos, d.xmat, d.xipos, d.xfrc_applied, d.qfrc_applied, self._aero_p,
-                        self._motor_p, self._drive_p, self._cmd, k0, self.n_sub, self.dt,
-                        self.cfg.sim.waveform_sampling == 'control_hold', not self.fixed_base,
-                        self._snap)
+        physics.run_tick(
+            m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_constraint, d.xpos, d.xmat,
+            d.xipos, d.xfrc_applied, d.qfrc_applied, self._aero_p, self._motor_p, self._drive_p,
+            self._cmd, k0, self.n_sub, self.dt, self.cfg.sim.waveform_sampling == 'control_hold',
+            not self.fixed_base, self.cfg.sim.gravity, self._com_body, self._snap, self._out)
         self.k = k0 + self.n_sub
         self._check_divergence()
         sensors = self.sensors.sample(k0, self._snap)
-        state = self._true_state(touched=bool(np.any(self._snap[:, kernel.C_FLOOR] > 0.0)))
+        state = self._state_from_out(touched=bool(self._snap[:, physics.C_FLOOR].max() > 0.0))
         self._last_state = state
         return TickResult(sensors=sensors, state=state, command=cmd.copy(), snapshot=self._snap)
 
@@ -226,24 +224,33 @@ class Plant:
 
     # -------------------------------------------------------------------- state, checks
     def _check_divergence(self) -> None:
-        d, lim = self.data, self.cfg.sim.divergence
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        out, lim = self._out, self.cfg.sim.divergence
+        if out[physics.FINAL_FINITE] != 1.0:
             raise SimulationDiverged(f'non-finite state at t={self.t:.4f} s')
-        if self.fixed_base:
-            wing_rates = d.qvel[0:4]
-        else:
-            speed = float(np.linalg.norm(d.qvel[0:3]))
-            rate = float(np.linalg.norm(d.qvel[3:6]))
-            if speed > lim.max_speed or rate > lim.max_rate:
-                raise SimulationDiverged(
-                    f'state left the envelope at t={self.t:.4f} s: speed {speed:.3g} m/s '
-                    f'(limit {lim.max_speed}), rate {rate:.3g} rad/s (limit {lim.max_rate})')
-            wing_rates = d.qvel[6:10]
-        worst = float(np.max(np.abs(wing_rates)))
+        speed, rate = out[physics.FINAL_SPEED], out[physics.FINAL_RATE]
+        if speed > lim.max_speed or rate > lim.max_rate:
+            raise SimulationDiverged(
+                f'state left the envelope at t={self.t:.4f} s: speed {speed:.3g} m/s '
+                f'(limit {lim.max_speed}), rate {rate:.3g} rad/s (limit {lim.max_rate})')
+        worst = out[physics.FINAL_WRATE_MAX]
         if worst > lim.max_stroke_rate:
             raise SimulationDiverged(
                 f'wing joint rate {worst:.3g} rad/s at t={self.t:.4f} s exceeds '
                 f'sim.divergence.max_stroke_rate {lim.max_stroke_rate}')
+
+    def _state_from_out(self, touched: bool) -> TrueState:
+        """Build the tick-end TrueState from the kernel's `out` vector."""
+        out, fin = self._out, physics.FINAL
+        if self.fixed_base:
+            return self._true_state(touched)
+        quat = out[fin['quat']].copy()
+        vel = out[fin['velocity']].copy()
+        contact, crashed = self._contact(touched, quat, vel)
+        return TrueState(t=self.t, position=out[fin['position']].copy(), quat=quat,
+                         velocity=vel, omega=out[fin['omega']].copy(),
+                         wing_angles=out[fin['wing_angles']].copy(),
+                         wing_rates=out[fin['wing_rates']].copy(), contact=contact,
+                         crashed=crashed)
 
     def _true_state(self, touched: bool = False) -> TrueState:
         d = self.data
@@ -263,19 +270,21 @@ class Plant:
             omega = np.array(d.qvel[3:6])
             wq, wd = 7, 6
         lever = rot @ self._com_body
-        contact, crashed = self._contact(touched, rot, vel_o)
+        contact, crashed = self._contact(touched, quat, vel_o)
         return TrueState(t=self.t, position=origin + lever,
                          quat=quat, velocity=vel_o + np.cross(rot @ omega, lever), omega=omega,
                          wing_angles=np.array(d.qpos[wq:wq + 4]),
                          wing_rates=np.array(d.qvel[wd:wd + 4]), contact=contact,
                          crashed=crashed)
 
-    def _contact(self, touched: bool, rot: np.ndarray, vel: np.ndarray) -> tuple[bool, bool]:
+    def _contact(self, touched: bool, quat: np.ndarray,
+                 vel: np.ndarray) -> tuple[bool, bool]:
         """Classify floor contact; latch a crash with its reason."""
         d, m = self.data, self.model
         contact = touched or (not self.fixed_base and d.ncon > 0 and self._floor_contact())
         crashed_now = False
         if contact and not self.fixed_base:
+            rot = quat_to_rot(quat)
             crash = self.cfg.sim.crash
             reason = ''
             if not self._touching and abs(float(vel[2])) > crash.max_impact_speed:
@@ -290,7 +299,8 @@ class Plant:
                     g1, g2 = int(d.contact.geom1[i]), int(d.contact.geom2[i])
                     if floor in (g1, g2) and base not in (g1, g2):
                         other = g2 if g1 == floor else g1
-                        reason = f'{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other)} hit the floor'
+                        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other)
+                        reason = f'{name} hit the floor'
                         break
             if reason:
                 crashed_now = True

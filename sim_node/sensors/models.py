@@ -12,13 +12,12 @@ from __future__ import annotations
 from collections import deque
 import math
 
-import numpy as np
-
 from flapping_flight.datatypes import ImuSample, MagSample, MocapSample, SensorBatch
 from flapping_flight.geometry import euler_to_quat, rot_to_euler
+import numpy as np
 
 from ..plant.config import SensorConfig
-from ..plant.kernel import COL
+from ..plant.physics import COL
 
 
 class SensorSuite:
@@ -36,11 +35,15 @@ class SensorSuite:
         self.accel_bias = np.zeros(3)
         self.hard_iron = np.zeros(3)
         self._rng = np.random.default_rng(0)
+        self._block = np.zeros(4096)
+        self._next = self._block.shape[0]
+        self._zeros = np.zeros(6)
 
     def reset(self, rng: np.random.Generator, com: np.ndarray, rot: np.ndarray,
               noise: bool = True) -> None:
         """Draw the per-run biases and fill the mocap delay line with the initial pose."""
         self._rng = rng
+        self._next = self._block.shape[0]
         self.noise = noise
         imu, mag = self.cfg.imu, self.cfg.mag
         scale = 1.0 if noise else 0.0
@@ -81,44 +84,49 @@ class SensorSuite:
         cfg = self.cfg
         batch = SensorBatch()
         n = snap.shape[0]
-        rng = self._rng
-        noise = 1.0 if self.noise else 0.0
-        for i in range(n):
-            k = k0 + i
-            t = k * self.dt
+        accel_cols = COL['accel_physical'] if cfg.imu.accel_model == 'physical' else COL[
+            'accel_flappy']
+        for i in _due(k0, n, cfg.imu.period_substeps):
             row = snap[i]
-            if k % cfg.imu.period_substeps == 0 or k % cfg.mag.period_substeps == 0:
-                rot = row[COL['rot']].reshape(3, 3)
-            if k % cfg.imu.period_substeps == 0:
-                omega = row[COL['omega']]
-                acc = row[COL['acc_origin']]
-                if cfg.imu.accel_model == 'physical':
-                    accel = rot.T @ (acc - self._g_world)
-                else:
-                    v_body = rot.T @ row[COL['vel_origin']]
-                    accel = rot.T @ acc - np.cross(omega, v_body)
-                gyro = omega + self.gyro_bias + noise * rng.normal(
-                    0.0, cfg.imu.gyro_noise_std, 3)
-                accel = accel + self.accel_bias + noise * rng.normal(
-                    0.0, cfg.imu.accel_noise_std, 3)
-                batch.imu.append(ImuSample(t=t, gyro=gyro, accel=accel))
-            if k % cfg.mag.period_substeps == 0:
-                field = rot.T @ self._field_world + self.hard_iron + noise * rng.normal(
-                    0.0, cfg.mag.noise_std, 3)
-                batch.mag.append(MagSample(t=t, field=field))
-            if k % cfg.mocap.period_substeps == 0:
-                self._capture(k, row[COL['com']], row[COL['rot']].reshape(3, 3))
-            while self._pending and self._pending[0][0] <= k:
-                _, sample = self._pending.popleft()
-                if sample is not None:
-                    batch.mocap.append(sample)
+            noise = self._normals(6)
+            gyro = row[COL['omega']] + self.gyro_bias + cfg.imu.gyro_noise_std * noise[:3]
+            accel = row[accel_cols] + self.accel_bias + cfg.imu.accel_noise_std * noise[3:]
+            batch.imu.append(ImuSample(t=(k0 + i) * self.dt, gyro=gyro, accel=accel))
+        for i in _due(k0, n, cfg.mag.period_substeps):
+            rot = snap[i, COL['rot']].reshape(3, 3)
+            field = rot.T @ self._field_world + self.hard_iron + cfg.mag.noise_std * \
+                self._normals(3)
+            batch.mag.append(MagSample(t=(k0 + i) * self.dt, field=field))
+        for i in _due(k0, n, cfg.mocap.period_substeps):
+            self._capture(k0 + i, snap[i, COL['com']], snap[i, COL['rot']].reshape(3, 3))
+        last = k0 + n - 1
+        while self._pending and self._pending[0][0] <= last:
+            _, sample = self._pending.popleft()
+            if sample is not None:
+                batch.mocap.append(sample)
         return batch
+
+    def _normals(self, count: int) -> np.ndarray:
+        """Return `count` standard normals (zeros without noise), drawn in blocks for speed."""
+        if not self.noise:
+            return self._zeros[:count]
+        if self._next + count > self._block.shape[0]:
+            self._block = self._rng.standard_normal(self._block.shape[0])
+            self._next = 0
+        out = self._block[self._next:self._next + count]
+        self._next += count
+        return out
 
     @property
     def mocap_latency(self) -> float:
         """Capture-to-delivery delay of every mocap sample [s]."""
         mc = self.cfg.mocap
         return mc.latency_samples * mc.period_substeps * self.dt
+
+
+def _due(k0: int, n: int, period: int) -> range:
+    """Return the row indices i in [0, n) whose substep k0 + i is a multiple of period."""
+    return range((-k0) % period, n, period)
 
 
 def tilt_angle(rot: np.ndarray) -> float:
