@@ -73,7 +73,6 @@ def cycle_average(plant: Plant, command: tuple[float, float, float, float],
     stroke = np.zeros((count * plant.n_sub, 2))
     rot_peak = 0.0
     com = vehicle_com(plant)
-    origin = np.array([0.0, 0.0, plant.base_height])
     for i in range(count):
         snap = plant.step(command).snapshot
         f = snap[:, COL['aero_force']]
@@ -86,7 +85,6 @@ def cycle_average(plant: Plant, command: tuple[float, float, float, float],
         rot_peak = max(rot_peak, float(np.max(np.abs(ang[:, [1, 3]]))))
     n = count * plant.n_sub
     amp = 0.5 * float(np.mean(stroke.max(axis=0) - stroke.min(axis=0)))
-    del origin
     return CycleAverage(command=tuple(float(c) for c in command),
                         force=tuple(float(x) for x in force / n),
                         moment=tuple(float(x) for x in moment / n),
@@ -118,23 +116,29 @@ def identify(cfg: PlantConfig, hover: float = 10.0,
              delta_v: tuple[float, ...] = (-1.0, 0.0, 1.0),
              v_0: tuple[float, ...] = (-1.0, 0.0, 1.0),
              delta_sigma: tuple[float, ...] = (-0.1, 0.0, 0.1),
-             beats: int = 20) -> tuple[ForceMap, list[CycleAverage]]:
-    """Sweep each input around hover (torso held) and fit the linear force map."""
+             beats: int = 20) -> tuple[ForceMap, dict[str, list[CycleAverage]]]:
+    """Sweep each input around hover (torso held) and fit the linear force map.
+
+    Returns the map and the runs of each sweep ('lift', 'roll', 'pitch', 'yaw').
+    """
     plant = Plant(cfg, seed=0, randomize=False, sensor_noise=False, actuation_noise=False,
                   fixed_base=True)
-    runs: list[CycleAverage] = []
 
-    def run(cmd: tuple[float, float, float, float]) -> CycleAverage:
-        res = cycle_average(plant, cmd, settle_beats=beats, average_beats=beats)
-        runs.append(res)
-        return res
+    def sweep(cmds: list[tuple[float, float, float, float]]) -> list[CycleAverage]:
+        return [cycle_average(plant, c, settle_beats=beats, average_beats=beats) for c in cmds]
 
-    lifts = [run((u, 0.0, 0.0, 0.0)).force[2] for u in lift_voltages]
+    runs = {
+        'lift': sweep([(u, 0.0, 0.0, 0.0) for u in lift_voltages]),
+        'roll': sweep([(hover, dv, 0.0, 0.0) for dv in delta_v]),
+        'pitch': sweep([(hover, 0.0, v0, 0.0) for v0 in v_0]),
+        'yaw': sweep([(hover, 0.0, 0.0, ds) for ds in delta_sigma]),
+    }
+    lifts = [r.force[2] for r in runs['lift']]
     k_fz, off = _fit(list(lift_voltages), lifts)
     v_s = -off / k_fz
-    roll = [run((hover, dv, 0.0, 0.0)).moment[0] for dv in delta_v]
-    pitch = [run((hover, 0.0, v0, 0.0)).moment[1] for v0 in v_0]
-    yaw = [run((hover, 0.0, 0.0, ds)).moment[2] for ds in delta_sigma]
+    roll = [r.moment[0] for r in runs['roll']]
+    pitch = [r.moment[1] for r in runs['pitch']]
+    yaw = [r.moment[2] for r in runs['yaw']]
     k_tx, tx0 = _fit(list(delta_v), roll)
     k_ty, ty0 = _fit(list(v_0), pitch)
     k_tz, tz0 = _fit(list(delta_sigma), yaw)
@@ -160,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_plant_config(args.vehicle, args.sim)
     fmap, runs = identify(cfg, beats=args.beats)
     if args.json:
-        print(json.dumps({'force_map': asdict(fmap), 'runs': [asdict(r) for r in runs]},
+        print(json.dumps({'force_map': asdict(fmap),
+                          'runs': {k: [asdict(r) for r in v] for k, v in runs.items()}},
                          indent=2))
     else:
         gf = 1000.0 / cfg.sim.gravity
@@ -172,17 +177,17 @@ def run(args: argparse.Namespace) -> int:
         print(f'  hover amplitude for {cfg.vehicle.mass * 1e3:.2f} g: '
               f'{fmap.hover_amplitude:.3f} V')
         print('  u_z [V]  lift [gf]  stroke amp [deg]  peak rotation [deg]')
-        for r in runs:
-            if r.command[1:] == (0.0, 0.0, 0.0):
-                print(f'  {r.command[0]:6.1f}  {r.force[2] * gf:9.2f}  '
-                      f'{math.degrees(r.stroke_amplitude):16.1f}  '
-                      f'{math.degrees(r.rotation_peak):19.1f}')
+        for r in runs['lift']:
+            print(f'  {r.command[0]:6.1f}  {r.force[2] * gf:9.2f}  '
+                  f'{math.degrees(r.stroke_amplitude):16.1f}  '
+                  f'{math.degrees(r.rotation_peak):19.1f}')
     if args.plot is not None:
         plot_identification(runs, cfg, args.plot)
     return 0
 
 
-def plot_identification(runs: list[CycleAverage], cfg: PlantConfig, folder: Path) -> list[Path]:
+def plot_identification(runs: dict[str, list[CycleAverage]], cfg: PlantConfig,
+                        folder: Path) -> list[Path]:
     """Write lift-vs-amplitude and torque-vs-input plots; return the files written."""
     import matplotlib
     matplotlib.use('Agg')
@@ -190,31 +195,27 @@ def plot_identification(runs: list[CycleAverage], cfg: PlantConfig, folder: Path
 
     folder.mkdir(parents=True, exist_ok=True)
     gf = 1000.0 / cfg.sim.gravity
-    lift = [r for r in runs if r.command[1:] == (0.0, 0.0, 0.0)]
     fig, ax = plt.subplots(figsize=(5, 4))
-    ax.plot([r.command[0] for r in lift], [r.force[2] * gf for r in lift], 'o-')
+    ax.plot([r.command[0] for r in runs['lift']], [r.force[2] * gf for r in runs['lift']], 'o-')
     ax.axhline(cfg.vehicle.mass * 1000.0, ls='--', c='gray', label='weight')
     ax.set_xlabel('u_z [V]')
     ax.set_ylabel('cycle-averaged lift [gf]')
     ax.legend()
     ax.grid(True)
-    out = [folder / 'identify_lift.png']
+    out = [folder / 'identify_lift.png', folder / 'identify_torques.png']
     fig.tight_layout()
     fig.savefig(out[0], dpi=100)
     plt.close(fig)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-    for axis, (ch, label) in enumerate(((1, 'delta_v [V]'), (2, 'v_0 [V]'),
-                                        (3, 'delta_sigma [-]'))):
-        pts = sorted((r.command[ch], r.moment[axis] * 1e3) for r in runs
-                     if r.command[0] != 0.0 and all(r.command[j] == 0.0 for j in (1, 2, 3)
-                                                    if j != ch) and (r.command[ch] != 0.0
-                                                                     or True))
-        axes[axis].plot([p[0] for p in pts], [p[1] for p in pts], 'o-')
+    for axis, (name, ch, label) in enumerate((('roll', 1, 'delta_v [V]'),
+                                              ('pitch', 2, 'v_0 [V]'),
+                                              ('yaw', 3, 'delta_sigma [-]'))):
+        axes[axis].plot([r.command[ch] for r in runs[name]],
+                        [r.moment[axis] * 1e3 for r in runs[name]], 'o-')
         axes[axis].set_xlabel(label)
-        axes[axis].set_ylabel(['roll', 'pitch', 'yaw'][axis] + ' torque [N mm]')
+        axes[axis].set_ylabel(f'{name} torque [N mm]')
         axes[axis].grid(True)
     fig.tight_layout()
-    out.append(folder / 'identify_torques.png')
     fig.savefig(out[1], dpi=100)
     plt.close(fig)
     return out

@@ -101,7 +101,7 @@ def test_lift_at_18_volts_and_hover_amplitude():
     # MODEL.md 12.2 reproduction: 1.05 N mm/V roll and 0.58 N mm/V pitch.
     assert fmap.k_tx == pytest.approx(1.05e-3, rel=0.10)
     assert fmap.k_ty == pytest.approx(0.58e-3, rel=0.10)
-    amps = [r.stroke_amplitude for r in runs[:5]]
+    amps = [r.stroke_amplitude for r in runs['lift']]
     assert all(b > a for a, b in zip(amps, amps[1:]))
 
 
