@@ -74,6 +74,7 @@ class Plant:
         self._act_std = np.array(cfg.sim.actuation_noise.std)
         self._snap = np.zeros((self.n_sub, physics.SNAPSHOT_WIDTH))
         self._out = np.zeros(physics.FINAL_WIDTH)
+        self._badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._cmd = np.zeros(4)
         self.sensors = SensorSuite(cfg.sensors, cfg.sim.gravity, self.dt)
         self.clamped_commands = 0
@@ -227,6 +228,10 @@ class Plant:
         out, lim = self._out, self.cfg.sim.divergence
         if out[physics.FINAL_FINITE] != 1.0:
             raise SimulationDiverged(f'non-finite state at t={self.t:.4f} s')
+        if self.data.warning[self._badqacc].number > 0:
+            # MuJoCo resets the state itself after a bad acceleration: never run on from that.
+            raise SimulationDiverged(
+                f'MuJoCo reported an unstable acceleration by t={self.t:.4f} s')
         speed, rate = out[physics.FINAL_SPEED], out[physics.FINAL_RATE]
         if speed > lim.max_speed or rate > lim.max_rate:
             raise SimulationDiverged(
