@@ -294,8 +294,8 @@ class MargFilter:
         Parameters
         ----------
         t
-            Tick time [s]. The state is extrapolated to it with the newest rate when it is later
-            than the newest sample.
+            Tick time [s]. When it is later than the newest sample (by at most
+            `MargConfig.imu_timeout`), the state is extrapolated to it with the newest rate.
         imu_samples
             IMU samples of the tick, in time order (usually 2 at 1 kHz).
         mag_samples
