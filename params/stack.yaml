@@ -60,3 +60,106 @@ controller_node:
   ros__parameters:
     controller:
       schema_version: 1
+      arc:
+        # Adaptive robust controller, MODEL.md 8.1-8.5 (the authors' arc_xy_arc_z.py values).
+        # Derived gains (h, eps, Gamma = gamma W^2, k_s1, filter alphas) are computed in code.
+        # gravity (phi_z = [-(g + d2z_eq), ...]) is sim.yaml sim.gravity, injected by the loader.
+        max_dt: 0.02                        # s; 10 ticks; a longer (or non-positive) step is rejected
+        output_lower: [0.0, -2.0, -2.5, -0.15]   # V, V, V, -; ARC output clip (MODEL.md 3.4)
+        output_upper: [18.0, 2.0, 2.5, 0.15]     # V, V, V, -
+        force_map:                          # MODEL.md 8.1 (paper eq. 2)
+          k_fz: 0.0165                      # N/V; F_z = k_fz (u_z - v_s)
+          v_s: 2.5115                       # V; starting voltage
+          k_t: [0.9068e-3, 0.3199e-3, 1.8401e-3]   # N m/V, N m/V, N m; K_phi, K_theta, K_psi
+          mass_nominal: 0.012               # kg; m in omega_eq (MODEL.md 8.4; not the adapted m)
+          inertia: [5000.0e-9, 3500.0e-9, 1800.0e-9]   # kg m^2; only in the B12 regressor terms
+        filters:                            # first-order low-passes, MODEL.md 8.2
+          position_cutoff: 2.0              # Hz; x, y, z, their velocities and raw d2z/dt2
+          attitude_cutoff: 20.0             # Hz; roll, pitch
+          yaw_cutoff: 20.0                  # Hz
+          rate_cutoff: [20.0, 20.0, 20.0]   # Hz; gyro x, y, z
+        altitude:                           # MODEL.md 8.3; theta_z = [m, 1, d_z]
+          k_1z: 1.5                         # 1/s; s_z = e_z_dot + k_1z e_z
+          k_s1z: 0.10                       # N s/m
+          k_eq: 1.0                         # 1/s; eps_z = 2 h_z / (4 k_eq - k_1z) = 0.092
+          h_margin: 0.01                    # N; h_z = sum(theta_max - theta_min) + this = 0.115
+          gamma: 5.5343                     # -; the authors' hard-coded gamma_z
+          w: [0.029, 0.0, 0.098]            # -; W_z, Gamma_z = gamma W_z^2
+          theta_initial: [0.012, 1.0, 0.0001]   # kg, -, N
+          theta_min: [0.011, 1.0, -0.049]       # kg, -, N
+          theta_max: [0.018, 1.0, 0.049]        # kg, -, N
+          r33_floor: 0.05                   # -; |R33| floor in u_z = .../(R33 K_Fz) (ours; > 87 deg)
+        lateral:                            # MODEL.md 8.4; gains on (e_a, e_v, e_p)
+          jerk_gains_x: [20.0, 40.0, 120.0]   # 1/s, 1/s^2, 1/s^3 ("pitch" gains)
+          jerk_gains_y: [10.0, 40.0, 100.0]   # 1/s, 1/s^2, 1/s^3 ("roll" gains)
+          jerk_gains_z: [2.0, 4.0, 10.0]      # not Hurwitz (B11); z is held by the altitude ARC
+          thrust_floor: 0.01                # N; B10 floor of F_z in m / F_z (~8 % of hover thrust)
+          blind_level_gain: 5.0             # 1/s; levelling when flying without position (ours)
+        heading:
+          lambda_psi: 400.0                 # 1/s; omega_z,eq = r_ref - lambda_psi e_psi
+        attitude:                           # MODEL.md 8.4 table; roll, pitch, yaw
+          k_s1_per_gain: [0.7, 0.9, 0.001]  # V s/rad, V s/rad, s/rad; k_s1 = this * K_T
+          eps: [0.1, 0.1, 0.1]              # -
+          h_margin: 0.2e-3                  # N m; h = (tau span) + (d span) + this
+          k_eq: [0.05, 0.05, 0.001]         # -; k_i = k_eq^2 / (4 zeta^2)
+          damping_ratio: 0.707              # -; zeta
+          w_tau: [1.4e-3, 0.5e-3, 0.3e-3]   # N m; gamma = k_i / (W_tau^2 + W_d^2)
+          w_d: [1.0e-3, 0.5e-3, 0.04e-3]    # N m
+          tau_initial: [-0.2788e-3, 0.1009e-3, 0.099e-3]   # N m; torque trims tau_0
+          tau_min: [-0.7e-3, -0.25e-3, -0.1e-3]            # N m
+          tau_max: [0.7e-3, 0.25e-3, 0.1e-3]               # N m
+          d_initial: [0.0, 0.0, 0.0]                       # N m; disturbances d
+          d_min: [-0.5e-3, -0.25e-3, -0.02e-3]             # N m
+          d_max: [0.5e-3, 0.25e-3, 0.02e-3]                # N m
+        residual:                           # MODEL.md 9.2: clip of ARC + residual
+          lower: [0.0, -3.0, -3.5, -0.15]   # V, V, V, -
+          upper: [18.0, 3.0, 3.5, 0.15]     # V, V, V, -
+          max_age: 0.006                    # s; 3 ticks; an older (or newer) residual is dropped
+        options:                            # MODEL.md 11; false = fixed, true = as the authors
+          flappy_r12_bug: false             # B1
+          flappy_yaw_filter_wrapped: false  # B9 (we unwrap before filtering)
+          flappy_heading_error_unwrapped: false   # B9 (we wrap e_psi)
+          flappy_thrust_unfloored: false    # B10 (we floor F_z)
+          flappy_filters_start_at_zero: false     # B3-like (we start at the first sample)
+          regressor_model_terms: false      # B12: false = zeroed, as the authors run it
+          lateral_mass_adapted: false       # false = nominal mass in omega_eq, as the authors
+      supervisor:                           # ours (issue 4)
+        nominal_dt: 0.002                   # s; first tick; the 500 Hz period
+        max_tilt: 0.7                       # rad (40 deg); beyond it outside a maneuver: motors off
+        tilt_check_in_maneuver: false       # the escape maneuver tilts on purpose
+        nonfinite_attitude_ticks: 5         # ticks (10 ms) bridged, then failsafe
+        nonfinite_position_ticks: 25        # ticks (50 ms) bridged, then blind landing
+        position_unhealthy_grace: 0.9       # s; + position_fusion mocap_timeout 0.1 s = 1 s of loss
+        emergency_descent_speed: 0.15       # m/s
+        emergency_touchdown_margin: 1.0     # s after the blind descent reaches the ground
+        ground_altitude: 0.0                # m; CoM on the floor (sim.yaml sim.initial z 0)
+      reference:
+        altitude_step:                      # MODEL.md 8.3 (tau 1.5 s, tau_v 0.05 s) + envelope
+          time_constant: 1.5                # s
+          velocity_time_constant: 0.05      # s
+          max_rate: 0.2                     # m/s; bounded rate (ours)
+          envelope_initial: 0.02            # m; prescribed |z - z_r| bound at the step (ours)
+          envelope_final: 0.005             # m
+          envelope_time_constant: 1.5       # s
+        waypoint:                           # fourth-order critically damped filter (ours)
+          settling_time: 1.0                # s; 2 % settling of a step (omega = 9.08 rad/s)
+          settling_fraction: 0.02           # -
+        sequencer:                          # takeoff -> hover -> land (issue 4)
+          hover_altitude: 0.4               # m, W z
+          hover_duration: 11.0              # s
+          climb_speed: 0.2                  # m/s
+          descent_speed: 0.1                # m/s
+          transit_speed: 0.2                # m/s
+          arrival_tolerance: 0.002          # m
+          touchdown_error: 0.01             # m; motors off under 10 mm on every axis
+          touchdown_speed: 0.05             # m/s
+          touchdown_hold: 0.2               # s
+          touchdown_timeout: 2.0            # s
+        figure8:                            # x = 0.2 sin(2 pi t / 10), y = 0.1 sin(4 pi t / 10)
+          amplitude: [0.2, 0.1]             # m
+          period: 10.0                      # s
+          altitude: 0.4                     # m
+          center: [0.0, 0.0]                # m
+          yaw: 0.0                          # rad
+          laps: 1                           # -
+          ramp_time: 2.0                    # s; speed-up / slow-down of the time warp (ours)
