@@ -90,7 +90,10 @@ def _corrupt(t0, ticks, field):
             parts = {'t': est.t, 'position': est.position, 'velocity': est.velocity,
                      'quat': est.quat, 'omega': est.omega,
                      'position_healthy': est.position_healthy}
-            parts[field] = [math.nan] * len(parts[field])
+            if field == 'attitude_healthy':
+                parts[field] = False
+            else:
+                parts[field] = [math.nan] * len(parts[field])
             return Estimate(**parts)
         return est
     return hook
@@ -99,6 +102,7 @@ def _corrupt(t0, ticks, field):
 @pytest.mark.parametrize('field, ticks, mode', [
     ('quat', SUP.nonfinite_attitude_ticks, Mode.HOVER),          # bridged
     ('omega', SUP.nonfinite_attitude_ticks + 1, Mode.FAILSAFE),   # then motors off
+    ('attitude_healthy', SUP.nonfinite_attitude_ticks + 1, Mode.FAILSAFE),   # MARG flag
     ('position', SUP.nonfinite_position_ticks, Mode.HOVER),
     ('velocity', SUP.nonfinite_position_ticks + 1, Mode.EMERGENCY_LAND),
 ])
@@ -168,6 +172,10 @@ def test_requests_are_checked():
     unhealthy = Estimate(0.002, [0.0] * 3, [0.0] * 3, [1.0, 0.0, 0.0, 0.0], [0.0] * 3, False)
     sup.step(0.002, unhealthy)
     assert not sup.takeoff(0.002)[0]
+    unaligned = Estimate(0.003, [0.0] * 3, [0.0] * 3, [1.0, 0.0, 0.0, 0.0], [0.0] * 3, True,
+                         attitude_healthy=False)
+    sup.step(0.003, unaligned)
+    assert not sup.takeoff(0.003)[0]
     sup.step(0.004, est)
     assert sup.takeoff(0.004) == (True, 'taking off')
     assert not sup.takeoff(0.004)[0]

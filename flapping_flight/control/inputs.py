@@ -16,8 +16,10 @@ class Estimate:
 
     position: (3,) torso CoM [m, W]. velocity: (3,) [m/s, W]. quat: (4,) attitude (w, x, y, z),
     body to world (the MARG estimate). omega: (3,) body rates [rad/s, B].
-    position_healthy: the position estimator's flag; False once mocap has been lost for longer
-    than that estimator allows (the supervisor then lands without position feedback).
+    position_healthy: the position estimator's flag (`PositionEstimate.healthy`); False once
+    mocap has been lost for longer than that estimator allows (the supervisor then lands without
+    position feedback after its grace time). attitude_healthy: the MARG filter's flag
+    (`AttitudeEstimate.healthy`); an unhealthy attitude is treated like a non-finite one.
     Sequences may be tuples, lists or numpy arrays.
     """
 
@@ -27,6 +29,7 @@ class Estimate:
     quat: Sequence[float]
     omega: Sequence[float]
     position_healthy: bool = True
+    attitude_healthy: bool = True
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,8 +16,8 @@ Safety rules, checked every tick while flying:
   dead-reckoned velocity (pure feedforward on its adapted mass and disturbance when the velocity
   is not finite either) and levels the attitude from the MARG estimate, and the motors go off
   once the descent has reached the ground plus a margin;
-* a non-finite attitude or rate is bridged with the last good value for at most
-  ``nonfinite_attitude_ticks``, then FAILSAFE;
+* a non-finite attitude or rate (or one the MARG filter flags unhealthy) is bridged with the
+  last good value for at most ``nonfinite_attitude_ticks``, then FAILSAFE;
 * non-finite numbers never reach the output: a non-finite command, reference or residual is
   replaced (motors off, hold, drop) and counted.
 
@@ -163,7 +163,8 @@ class Supervisor:
             return False, f'failsafe latched ({self.reason}); reset first'
         if self.mode != Mode.IDLE:
             return False, f'not on the ground (mode {self.mode.name})'
-        if self._good_pos is None or self._good_att is None or not self._healthy:
+        if (self._good_pos is None or self._good_att is None or not self._healthy
+                or self._bad_att):
             return False, 'no healthy state estimate yet'
         (p, v), (q, om) = self._good_pos, self._good_att
         estimate = Estimate(t, p, v, q, om, True)
@@ -241,7 +242,8 @@ class Supervisor:
     def _sanitize(self, est: Estimate) -> Estimate:
         q, om, p, v = (_as_list(est.quat), _as_list(est.omega), _as_list(est.position),
                        _as_list(est.velocity))
-        att_ok = _finite(q) and _finite(om) and sum(x * x for x in q) > 0.0
+        att_ok = (est.attitude_healthy and _finite(q) and _finite(om)
+                  and sum(x * x for x in q) > 0.0)
         pos_ok = _finite(p) and _finite(v)
         if att_ok:
             self._good_att = (q, om)
