@@ -1,0 +1,33 @@
+# The robot link: MAVLink 2 (common dialect) between hardware_bridge_node and the robot's
+# microcontroller, or the robot emulator (`flapping-flight emulate-robot`) standing in for it.
+# ROS 2 parameter-file form; sim_node/link/params.py reads it for the offline tools and tests.
+# SI units. Message mapping and field scales: sim_node/link/protocol.py (copied in the README).
+# The command scale on the wire is not set here: it is derived from params/sim.yaml
+# sim.command (center = midpoint, full scale = half-width of each channel's bounds).
+/**:
+  ros__parameters:
+    link:
+      schema_version: 1
+      robot_system_id: 1            # MAVLink system id of the robot (one vehicle: 1)
+      robot_component_id: 1         # MAV_COMP_ID_AUTOPILOT1, the flight microcontroller
+      bridge_system_id: 1           # the bridge is the vehicle's companion: same system
+      bridge_component_id: 191      # MAV_COMP_ID_ONBOARD_COMPUTER
+      heartbeat_period: 0.2         # s, both ends (MAVLink heartbeat protocol: 1-10 Hz)
+
+hardware_bridge_node:
+  ros__parameters:
+    bridge:
+      url: udp://127.0.0.1:14560    # robot link; serial:///dev/ttyUSB0?baud=2000000 on a UART
+      link_timeout: 0.02            # s, link reported lost after 20 IMU periods without a frame
+
+robot_emulator:
+  ros__parameters:
+    firmware:
+      watchdog_timeout: 0.05        # s, motors cut without commands (issue 8 default: 50 ms)
+      max_command_age: 0.02         # s, 10 command periods of lateness before a command is dropped
+      clock_drift_tolerance: 1.0e-3 # s/s, 10x a +-100 ppm crystal pair; see firmware.py
+      echo_period: 0.01             # s, 100 Hz command echo for the round-trip time
+    emulator:
+      url: udpin://127.0.0.1:14560  # serves the bridge's default url; pty:// for a serial pair
+      seed: 0                       # plant seed (dynamics randomization and sensor noise)
+      max_lag: 0.02                 # s, lag behind the wall clock caught up before time is given up
