@@ -69,7 +69,7 @@ With the current bounds: u_z c = 9 V, h = 9 V; delta_v c = 0 V, h = 3 V; v_0 c =
 h = 3.5 V; delta_sigma c = 0, h = 0.15. A channel arrives within ``h_i * 2**-24``.
 
 Bandwidth: HIGHRES_IMU is a 74-byte frame, 74 kB/s at 1 kHz; with the 100 Hz echo and the
-heartbeat the uplink needs about 79 kB/s, 86 % of a 921600-baud 8N1 line: use >= 921600 baud
+heartbeat the uplink needs about 78 kB/s, 85 % of a 921600-baud 8N1 line: use >= 921600 baud
 (2 Mbaud leaves margin). The downlink is 55 B x 500 Hz = 28 kB/s.
 """
 
