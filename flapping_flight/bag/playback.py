@@ -1,0 +1,129 @@
+"""ROS-free parts of the bag player: its config, the topic plan, and the playback clock.
+
+`PlaybackClock` maps bag log time to wall time: with rate r and start offset s, the message
+logged at t is due ``(t - (t0 + s)) / r`` wall seconds after playback starts, where t0 is the
+bag's first log time; /clock carries the bag time of "now". `plan_topics` picks the topics to
+play (selection, service events and a recorded /clock left out, remapping) and the publisher QoS
+adapted from the recorded offers as rosbag2's player does. No rclpy, no clock reads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import re
+from typing import Mapping, Sequence
+
+from flapping_flight.config import spec
+
+from .qos import QosOffer
+from .reader import TopicInfo
+
+CLOCK_TOPIC_NAME = '/clock'
+
+
+@dataclass(frozen=True, slots=True)
+class PlayerConfig:
+    """params/recorder.yaml ``player``: playback defaults (the command line overrides them)."""
+
+    schema_version: int = spec(lo=1, hi=1, doc='layout version of this section')
+    rate: float = spec(unit='-', lo=1e-3, doc='playback speed factor (1 = recorded timing)')
+    start_offset: float = spec(unit='s', lo=0.0, doc='skip this much bag time at the start')
+    publish_clock: bool = spec(doc='publish /clock with the bag time')
+    clock_rate: float = spec(unit='Hz', lo=1.0, doc='/clock publication rate (wall)')
+    qos_depth: int = spec(unit='messages', lo=1, doc='keep-last depth of each publisher')
+    start_delay: float = spec(unit='s', lo=0.0,
+                              doc='wall wait after creating publishers, for discovery')
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedTopic:
+    """One topic to play: recorded name, name to publish on, type, publisher QoS request."""
+
+    source: str
+    target: str
+    type_name: str
+    reliability: str
+    durability: str
+
+
+def adapt_publisher(offers: Sequence[QosOffer]) -> tuple[str, str]:
+    """Return (reliability, durability) for a publisher that matches the recorded offers.
+
+    Reliable unless a recorded publisher was best effort; transient local only if all were
+    (rosbag2 ``Rosbag2QoS::adapt_offer_to_recorded_offers``). No offers: reliable, volatile.
+    """
+    if not offers:
+        return 'reliable', 'volatile'
+    reliable = all(o.reliability != 'best_effort' for o in offers)
+    latched = all(o.durability == 'transient_local' for o in offers)
+    return ('reliable' if reliable else 'best_effort',
+            'transient_local' if latched else 'volatile')
+
+
+def parse_remaps(items: Sequence[str]) -> dict[str, str]:
+    """Parse ``old:=new`` items; raise ValueError naming a malformed one."""
+    out = {}
+    for item in items:
+        old, sep, new = item.partition(':=')
+        if not sep or not old or not new:
+            raise ValueError(f'remap {item!r}: expected OLD:=NEW')
+        out[old] = new
+    return out
+
+
+def plan_topics(topics: Mapping[str, TopicInfo], selected: Sequence[str] | None,
+                exclude: str | None, remaps: Mapping[str, str],
+                publish_clock: bool) -> tuple[list[PlannedTopic], list[str]]:
+    """Return (topics to play, reasons for those left out).
+
+    Raises
+    ------
+    ValueError
+        When a selected or remapped topic is not in the bag (the message names it).
+
+    """
+    for name in list(selected or ()) + list(remaps):
+        if name not in topics:
+            raise ValueError(f'topic {name!r} is not in the bag (topics: '
+                             f'{", ".join(sorted(topics))})')
+    pattern = re.compile(exclude) if exclude else None
+    plan, skipped = [], []
+    for name, info in topics.items():
+        if selected and name not in selected:
+            continue
+        if pattern is not None and pattern.search(name):
+            skipped.append(f'{name}: excluded')
+            continue
+        if info.is_service_event:
+            skipped.append(f'{name}: service event channel (not replayed)')
+            continue
+        target = remaps.get(name, name)
+        if publish_clock and target == CLOCK_TOPIC_NAME:
+            skipped.append(f'{name}: the player publishes /clock itself')
+            continue
+        if not info.type_name:
+            skipped.append(f'{name}: no type in the bag')
+            continue
+        reliability, durability = adapt_publisher(info.offered_qos)
+        plan.append(PlannedTopic(name, target, info.type_name, reliability, durability))
+    return plan, skipped
+
+
+class PlaybackClock:
+    """Map between bag log time [ns] and wall time [s] for one playback."""
+
+    def __init__(self, bag_start_ns: int, start_offset_s: float, rate: float,
+                 wall_start_s: float) -> None:
+        if rate <= 0:
+            raise ValueError(f'rate must be > 0, got {rate}')
+        self.origin_ns = bag_start_ns + int(round(start_offset_s * 1e9))
+        self.rate = rate
+        self.wall_start_s = wall_start_s
+
+    def due_wall(self, log_time_ns: int) -> float:
+        """Return the wall time [s] at which a message logged at `log_time_ns` is published."""
+        return self.wall_start_s + (log_time_ns - self.origin_ns) * 1e-9 / self.rate
+
+    def bag_time_ns(self, wall_s: float) -> int:
+        """Return the bag time [ns] that playback has reached at wall time `wall_s`."""
+        return self.origin_ns + int(round((wall_s - self.wall_start_s) * self.rate * 1e9))
