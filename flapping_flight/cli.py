@@ -13,6 +13,8 @@ import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
     'identify': ('sim_node.identify', 'identify the force map in simulation (torso held)'),
+    'play': ('flapping_flight.nodes.player', 'replay a bag with its recorded timing and /clock'),
+    'bag-info': ('flapping_flight.bag.info', 'list the topics, counts and QoS of a bag'),
 }
 
 
