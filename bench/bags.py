@@ -8,13 +8,15 @@ After each level the bag being written is read back (the recorder finishes a chu
 every ``writer.chunk_max_duration``, so the level is already on disk) and the messages received
 in the level's time window are counted per topic against what the publisher sent. The first
 level with any missing message ends the run; the value is the sent rate of the last complete
-level. Details go to stderr. Run with ``--only NAME`` to run one measurement.
+level. Details go to stderr, with the recorder's own drop and stamp-gap counts (the payloads'
+header stamps advance one nominal period per message). ``--only NAME`` runs one measurement.
 """
 
 import argparse
 import json
 import os
 from pathlib import Path
+import struct
 import subprocess
 import sys
 import tempfile
@@ -27,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DOMAIN = '39'
 LEVEL_S = 1.5            # s of publishing per level
 SETTLE_S = 0.6           # s after a level before the bag is read (> chunk_max_duration)
-MULTIPLES = (1, 2, 3, 4, 5, 6, 8, 10, 12, 14, 16)
+MULTIPLES = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 14, 16)
 TICK_S = 0.002           # s, publisher burst period (the 500 Hz lockstep tick)
 POOL = 64                # distinct payloads per topic
 WAIT_S = 60.0            # s, bound on any wait for a process
@@ -76,6 +78,14 @@ def _fill(msg, rng: np.random.Generator) -> None:
             _fill(value, rng)
 
 
+def _stamped(type_name: str) -> bool:
+    """Return True when the type starts with a header stamp (the recorder counts its gaps)."""
+    from flapping_flight.bag import cdr, msgdefs
+    from flapping_flight.bag.recording import stamp_first
+    key, defs = cdr.parse_definitions(type_name, msgdefs.definition_for(type_name))
+    return stamp_first(defs[key])
+
+
 def publisher_main() -> int:
     """Run the publisher role: on 'level K' publish K x the graph rates, report the counts."""
     import rclpy
@@ -87,6 +97,11 @@ def publisher_main() -> int:
     pubs = [node.create_publisher(t.msg_type, bench_name(t.name), qos_profile(t.qos))
             for t in topics]
     pools = [_payloads(t.type_name, rng) for t in topics]
+    # Header stamps advance one nominal period per message (sim time running k x faster), so
+    # the recorder's stamp-gap count sees any message lost on the way.
+    periods = [int(1e9 / t.rate_hz) if _stamped(t.type_name) else 0 for t in topics]
+    total = [0] * len(topics)
+    stamp = struct.Struct('<iI')
     deadline = time.monotonic() + WAIT_S
     while any(p.get_subscription_count() == 0 for p in pubs) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -108,8 +123,13 @@ def publisher_main() -> int:
             for j, (pub, pool, rate) in enumerate(zip(pubs, pools, rates)):
                 due = int(elapsed * rate) + 1
                 while sent[j] < due:
-                    pub.publish(pool[sent[j] % POOL])
+                    data = pool[sent[j] % POOL]
+                    if periods[j]:
+                        data = data[:4] + stamp.pack(*divmod(total[j] * periods[j],
+                                                             1_000_000_000)) + data[12:]
+                    pub.publish(data)
                     sent[j] += 1
+                    total[j] += 1
             next_tick = t0 + (int(elapsed / TICK_S) + 1) * TICK_S
             time.sleep(max(0.0, next_tick - time.perf_counter()))
         t_end = time.time_ns()

@@ -287,6 +287,34 @@ class McapFile:
         _, _, records = _chunk_records(self._mm, chunk.offset)
         return iter_chunk_messages(records, wanted)
 
+    def collect(self, wanted: frozenset[int],
+                into: dict[int, tuple[list[int], list[int], list[bytes]]]) -> None:
+        """Append (log times, publish times, payloads) of `wanted` channels, in file order."""
+        for m in self.index.loose_messages:
+            if m.channel_id in wanted:
+                log, pub, data = into[m.channel_id]
+                log.append(m.log_time_ns)
+                pub.append(m.publish_time_ns)
+                data.append(m.data)
+        unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
+        for chunk in self.index.chunks:
+            _, _, records = _chunk_records(self._mm, chunk.offset)
+            n = len(records)
+            p = 0
+            while p < n:
+                opcode, length = unpack_rec(records, p)
+                body = p + 9
+                p = body + length
+                if opcode == OP_MESSAGE:
+                    channel, _seq, log_time, pub_time = unpack_msg(records, body)
+                    if channel in wanted:
+                        log, pub, data = into[channel]
+                        log.append(log_time)
+                        pub.append(pub_time)
+                        data.append(bytes(records[body + 22:p]))
+            if p > n:
+                raise ValueError(f'{self.path}: record runs past the end of its chunk')
+
     def messages(self, wanted: frozenset[int] | None = None,
                  ordered: bool = True) -> Iterator[RawMessage]:
         """Yield messages, in log-time order if `ordered` (else in file order, faster)."""

@@ -393,14 +393,7 @@ class BagReader:
             except cdr.UnsupportedDefinition as exc:
                 warnings.warn(f'{self.path}: topic {name}: {exc}; topic skipped', BagWarning,
                               stacklevel=2)
-        collected: dict[str, tuple[list[int], list[int], list[bytes]]] = {
-            name: ([], [], []) for name in definitions}
-        if definitions:
-            for m in self.messages(definitions, ordered=False):
-                log, pub, data = collected[m.topic]
-                log.append(m.log_time_ns)
-                pub.append(m.publish_time_ns)
-                data.append(m.data)
+        collected = self._collect(definitions)
         out = {}
         for name, (type_name, text) in definitions.items():
             log, pub, data = collected[name]
@@ -425,12 +418,18 @@ class BagReader:
             cdr.parse_definitions(type_name, text)
         except cdr.UnsupportedDefinition as exc:
             raise UndecodableTopicError(f'{self.path}: topic {topic}: {exc}') from exc
-        log, pub, data = [], [], []
-        for m in self.messages(topic, ordered=False):
-            log.append(m.log_time_ns)
-            pub.append(m.publish_time_ns)
-            data.append(m.data)
+        log, pub, data = self._collect([topic])[topic]
         return _to_arrays(self.path, info, type_name, text, log, pub, data)
+
+    def _collect(self, names: Iterable[str]) -> dict[str, tuple[list, list, list]]:
+        """Return {topic: (log times, publish times, payloads)} in file order, one pass."""
+        out: dict[str, tuple[list, list, list]] = {name: ([], [], []) for name in names}
+        for f in self._files:
+            into = {cid: out[ch.topic] for cid, ch in f.index.channels.items()
+                    if ch.topic in out}
+            if into:
+                f.collect(frozenset(into), into)
+        return out
 
     def close(self) -> None:
         """Release every file."""
