@@ -22,7 +22,10 @@ recorder_node:
       # Receive path: callbacks append to a bounded queue that a writer thread drains, so
       # chunk compression never blocks reception. A full queue drops (and counts) the message.
       queue_size: 100000            # messages; ~2 s of a 50 kHz stream
-      subscription_depth: 100       # keep-last depth of each recorder subscription
+      # Keep-last depth of each subscription: the DDS-side buffer while the recorder is not
+      # scheduled. bench/bags.py on a loaded 2-core machine: depth 100 lost messages from
+      # 13k msg/s, depth 1000 (1 s of a 1 kHz topic) none up to 33-53k msg/s.
+      subscription_depth: 1000      # messages
       diagnostics_period: 1.0       # s, /diagnostics status (and quiet-chunk flush) period
       # Stamp gaps: on topics with a nominal rate in interfaces.py and a header stamp first, a
       # stamp step longer than this many periods counts the messages missing in it.

@@ -119,3 +119,78 @@ def test_metadata_v9_file_form():
         'offered_qos_profiles'], list)
     back = parse_text(dump_file(meta), 'metadata.yaml')
     assert back.topics == meta.topics and back.message_count == 3
+
+
+def _imu_payload(stamp_ns: int, value: float) -> bytes:
+    from flapping_flight.bag import msgdefs
+    from mcap_ros2._dynamic import serialize_dynamic
+    enc = serialize_dynamic('sensor_msgs/msg/Imu', msgdefs.definition_for('sensor_msgs/msg/Imu'))
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    return enc['sensor_msgs/msg/Imu']({'header': {'stamp': {'sec': sec, 'nanosec': nsec},
+                                                  'frame_id': 'base_link'},
+                                       'angular_velocity': {'x': value, 'y': 0.0, 'z': 0.0}})
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 10**9
+
+    def __call__(self) -> int:
+        self.t += 1000
+        return self.t
+
+
+def _session(tmp_path, **changes):
+    from flapping_flight.bag.recording import RecordingSession
+    from flapping_flight.bag.writer import BagWriter
+    cfg = recorder_config(**changes)
+    return RecordingSession(BagWriter(tmp_path / 'session.mcap', cfg.writer), cfg, FakeClock())
+
+
+def test_session_writes_everything_and_counts_stamp_gaps(tmp_path):
+    from flapping_flight.bag.reader import read_arrays
+    import numpy as np
+    session = _session(tmp_path)
+    handle = session.add_topic('/imu/data_raw', 'sensor_msgs/msg/Imu', [], '')
+    receive = session.receiver(handle)
+    kept = [i for i in range(3000) if i not in (100, 2000, 2001)]   # 3 lost upstream
+    for i in kept:
+        receive(_imu_payload(i * 1_000_000, float(i)))
+    session.close()
+    stats = session.stats()
+    assert stats['written'] == len(kept) and stats['dropped'] == 0
+    assert stats['stamp_gaps'] == 3
+    arrays = read_arrays(tmp_path / 'session.mcap', '/imu/data_raw')
+    np.testing.assert_array_equal(arrays['angular_velocity.x'], kept)
+    assert np.all(np.diff(arrays.log_time_ns) > 0)
+
+
+def test_session_counts_queue_overflow_exactly(tmp_path):
+    session = _session(tmp_path, queue_size=10)
+    handle = session.add_topic('/x', 'sensor_msgs/msg/Imu', [], '')
+    receive = session.receiver(handle)
+    payload = _imu_payload(0, 1.0)
+    with session.lock:          # the writer thread cannot take anything out meanwhile
+        for _ in range(50):
+            receive(payload)
+    session.note_lost(handle, 2)
+    session.close()
+    stats = session.stats()
+    assert stats['written'] == 10 and stats['dropped_queue_full'] == 40
+    assert stats['middleware_lost'] == 2 and stats['dropped'] == 42
+    assert stats['queue_peak'] == 10
+
+
+def test_session_counts_write_failures(tmp_path):
+    session = _session(tmp_path)
+    handle = session.add_topic('/x', 'sensor_msgs/msg/Imu', [], '')
+    receive = session.receiver(handle)
+    session.writer._stream.close()   # the disk goes away under the writer
+    big = _imu_payload(0, 1.0) * 40000   # larger than a chunk: finished (and written) at once
+    for _ in range(5):
+        receive(big)
+    session.close()
+    stats = session.stats()
+    assert session.error is not None and 'closed file' in session.error
+    assert stats['written'] + stats['dropped_write_error'] >= 5
+    assert stats['dropped_write_error'] >= 1 and stats['dropped'] == stats['dropped_write_error']

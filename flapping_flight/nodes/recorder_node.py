@@ -21,19 +21,16 @@ publishes a final status. Killed outright, the bag keeps every finished chunk (a
 
 from __future__ import annotations
 
-from collections import deque
 import datetime as dt
 import os
 import signal
 import sys
-import threading
 import time
 from typing import Any, Callable
 
-from flapping_flight.bag import cdr, msgdefs
 from flapping_flight.bag.qos import adapt_offers, QosOffer
-from flapping_flight.bag.recording import (bag_path, nominal_rate, RecorderConfig, stamp_first,
-                                           StampGaps, TopicSelector)
+from flapping_flight.bag.recording import (bag_path, RecorderConfig, RecordingSession,
+                                           TopicSelector)
 from flapping_flight.bag.writer import BagWriter
 from flapping_flight.config import load_params
 from flapping_flight.interfaces import DIAGNOSTICS, import_type, qos_profile
@@ -53,8 +50,6 @@ _DURABILITY = {0: 'system_default', 1: 'transient_local', 2: 'volatile', 3: 'unk
                4: 'best_available'}
 _LIVELINESS = {0: 'system_default', 1: 'automatic', 2: 'manual_by_node', 3: 'manual_by_topic',
                4: 'unknown', 5: 'best_available'}
-_BATCH = 4096        # messages written per lock hold
-_IDLE_WAIT = 0.005   # s, writer thread sleep when the queue is empty
 
 
 def offer_from_profile(profile: Any) -> QosOffer:
@@ -90,31 +85,21 @@ class RecorderNode(Node):
         self.add_on_set_parameters_callback(self._reject_changes)
         cfg = self.config = self._params.value
         self._selector = TopicSelector(cfg)
-        if self.get_parameter('use_sim_time').value:
-            clock = self.get_clock()
-            self._now_ns: Callable[[], int] = lambda: clock.now().nanoseconds
-        else:
-            self._now_ns = time.time_ns
+        now_ns: Callable[[], int] = (self._sim_now if self.get_parameter('use_sim_time').value
+                                     else time.time_ns)
+
         self.bag = bag_path(cfg, dt.datetime.now())
         try:
-            self._writer = BagWriter(self.bag, cfg.writer,
-                                     ros_distro=os.environ.get('ROS_DISTRO', 'jazzy'))
+            writer = BagWriter(self.bag, cfg.writer,
+                               ros_distro=os.environ.get('ROS_DISTRO', 'jazzy'))
         except (OSError, ValueError) as exc:
             raise ParameterFileError(f'{self.get_name()}: cannot open bag {self.bag} '
                                      f'(recorder.output / recorder.output_dir): {exc}') from exc
-        self._lock = threading.Lock()
-        self._queue: deque = deque()
-        self._wake = threading.Event()
-        self._stopping = False
-        self._closed = False
+        self.session = RecordingSession(writer, cfg, now_ns)
         self._subs: dict[str, tuple[Any, QosOffer, int]] = {}
         self._skipped: set[str] = set()
-        self._gaps: list[StampGaps | None] = []
-        self._queue_drops: list[int] = []
-        self._lost: list[int] = []
-        self._write_errors = 0
-        self._error: str | None = None
-        self._queue_peak = 0
+        self._closed = False
+        self._reported_error = False
         self._last_written = (time.monotonic(), 0)
         self._diag_pub = self.create_publisher(
             DIAGNOSTICS.msg_type, DIAGNOSTICS.name, qos_profile(DIAGNOSTICS.qos))
@@ -123,10 +108,11 @@ class RecorderNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(cfg.discovery_period, self._discover, clock=steady)
         self.create_timer(cfg.diagnostics_period, self._publish_status, clock=steady)
-        self._thread = threading.Thread(target=self._write_loop, name='bag-writer', daemon=True)
-        self._thread.start()
         self.get_logger().info(f'recording to {self.bag}')
         self._discover()
+
+    def _sim_now(self) -> int:
+        return self.get_clock().now().nanoseconds
 
     def _reject_changes(self, params: list) -> Any:
         from rcl_interfaces.msg import SetParametersResult
@@ -136,14 +122,12 @@ class RecorderNode(Node):
                 f'{", ".join(names)}: recorder parameters are fixed while a bag is open'))
         return SetParametersResult(successful=True)
 
-    # -- discovery -----------------------------------------------------------------------------
-
     def _skip(self, name: str, why: str) -> None:
         self._skipped.add(name)
         self.get_logger().warning(f'not recording {name}: {why}')
 
     def _discover(self) -> None:
-        if self._stopping:
+        if self._closed:
             return
         for name, types in self.get_topic_names_and_types():
             if name in self._skipped:
@@ -164,7 +148,7 @@ class RecorderNode(Node):
                 if (request.reliability, request.durability) != (current.reliability,
                                                                  current.durability):
                     self.destroy_subscription(sub)
-                    self._subscribe(name, types[0], handle, request)
+                    self._subscribe(name, import_type(types[0]), handle, request)
                 continue
             try:
                 msg_type = import_type(types[0])
@@ -172,99 +156,27 @@ class RecorderNode(Node):
                 self._skip(name, f'type {types[0]} is not importable ({exc})')
                 continue
             hashes = {str(i.topic_type_hash) for i in infos}
-            with self._lock:
-                handle = self._writer.add_topic(name, types[0], offers,
-                                                hashes.pop() if len(hashes) == 1 else '')
-                self._gaps.append(self._gap_counter(name, types[0]))
-                self._queue_drops.append(0)
-                self._lost.append(0)
-            self._subscribe(name, types[0], handle, request, msg_type)
+            handle = self.session.add_topic(name, types[0], offers,
+                                            hashes.pop() if len(hashes) == 1 else '')
+            self._subscribe(name, msg_type, handle, request)
             self.get_logger().info(
                 f'recording {name} [{types[0]}] ({request.reliability}, {request.durability})')
 
-    def _gap_counter(self, name: str, type_name: str) -> StampGaps | None:
-        rate = nominal_rate(name)
-        if rate is None or msgdefs.is_service_event(name, type_name):
-            return None
-        try:
-            key, defs = cdr.parse_definitions(type_name, msgdefs.definition_for(type_name))
-        except (msgdefs.DefinitionNotFound, ValueError):
-            return None
-        return StampGaps(rate, self.config.gap_tolerance) if stamp_first(defs[key]) else None
-
-    def _subscribe(self, name: str, type_name: str, handle: int, request: QosOffer,
-                   msg_type: Any = None) -> None:
-        queue, limit, now, drops = self._queue, self.config.queue_size, self._now_ns, \
-            self._queue_drops
-        append = queue.append
-
-        def on_message(data: bytes) -> None:
-            if len(queue) >= limit:
-                drops[handle] += 1
-                return
-            append((handle, now(), data))
+    def _subscribe(self, name: str, msg_type: Any, handle: int, request: QosOffer) -> None:
+        session = self.session
 
         def on_lost(info: Any) -> None:
-            self._lost[handle] += int(info.total_count_change)
+            session.note_lost(handle, info.total_count_change)
 
         sub = self.create_subscription(
-            msg_type if msg_type is not None else import_type(type_name), name, on_message,
+            msg_type, name, session.receiver(handle),
             request_profile(request, self.config.subscription_depth), raw=True,
             event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
         self._subs[name] = (sub, request, handle)
 
-    # -- writing -------------------------------------------------------------------------------
-
-    def _write_loop(self) -> None:
-        queue, writer, gaps = self._queue, self._writer, self._gaps
-        popleft = queue.popleft
-        while True:
-            pending = len(queue)
-            if pending == 0:
-                if self._stopping:
-                    return
-                if self._error is None:
-                    with self._lock:
-                        writer.maybe_flush(self._now_ns())
-                self._wake.wait(_IDLE_WAIT)
-                continue
-            if pending > self._queue_peak:
-                self._queue_peak = pending
-            if self._error is not None:
-                for _ in range(pending):
-                    popleft()
-                self._write_errors += pending
-                continue
-            with self._lock:
-                try:
-                    for _ in range(min(pending, _BATCH)):
-                        handle, t, data = popleft()
-                        writer.write(handle, t, data)
-                        g = gaps[handle]
-                        if g is not None:
-                            g.update_cdr(data)
-                except Exception as exc:  # noqa: BLE001 - disk full, closed file...
-                    self._write_errors += 1
-                    self._error = f'{type(exc).__name__}: {exc}'
-                    self.get_logger().error(f'bag write failed, dropping from now on: '
-                                            f'{self._error}')
-
-    # -- status --------------------------------------------------------------------------------
-
     def stats(self) -> dict[str, Any]:
         """Return the recording counters (see the module docstring for what they mean)."""
-        queue_full = sum(self._queue_drops)
-        lost = sum(self._lost)
-        gaps = [g for g in self._gaps if g is not None]
-        return {
-            'bag': str(self.bag), 'topics': len(self._subs),
-            'written': self._writer.message_count,
-            'dropped': queue_full + self._write_errors + lost,
-            'dropped_queue_full': queue_full, 'dropped_write_error': self._write_errors,
-            'middleware_lost': lost,
-            'stamp_gaps': sum(g.missing for g in gaps),
-            'queue_length': len(self._queue), 'queue_peak': self._queue_peak,
-        }
+        return {'bag': str(self.bag), 'topics': len(self._subs), **self.session.stats()}
 
     def _publish_status(self, final: bool = False) -> None:
         stats = self.stats()
@@ -273,8 +185,12 @@ class RecorderNode(Node):
         self._last_written = (t, written)
         stats['write_rate'] = (written - w0) / (t - t0) if t > t0 else 0.0
         stats['state'] = 'closed' if final else 'recording'
-        if self._error is not None:
-            level, message = ERROR, f'bag write failed: {self._error}'
+        error = self.session.error
+        if error is not None:
+            level, message = ERROR, f'bag write failed: {error}'
+            if not self._reported_error:
+                self._reported_error = True
+                self.get_logger().error(f'bag write failed, dropping from now on: {error}')
         elif stats['dropped']:
             level, message = WARN, f'{stats["dropped"]} messages dropped'
         else:
@@ -290,15 +206,13 @@ class RecorderNode(Node):
         self._closed = True
         for sub, _, _ in list(self._subs.values()):
             self.destroy_subscription(sub)
-        self._stopping = True
-        self._wake.set()
-        self._thread.join()
-        with self._lock:
-            self._writer.close()
+        self.session.close()
+        if self.session.error is not None:
+            self.get_logger().error(f'{self.bag}: {self.session.error}')
         stats = self.stats()
         if rclpy.ok():
             self._publish_status(final=True)
-        per_topic = ', '.join(f'{k}: {v}' for k, v in self._writer.topic_counts().items())
+        per_topic = ', '.join(f'{k}: {v}' for k, v in self.session.writer.topic_counts().items())
         self.get_logger().info(
             f'closed {self.bag}: {stats["written"]} messages on {stats["topics"]} topics '
             f'({per_topic}); dropped {stats["dropped"]} (queue full {stats["dropped_queue_full"]}'
