@@ -10,6 +10,8 @@ PACKAGE = 'flapping_flight'
 # One console script per node (installed to lib/flapping_flight for `ros2 run`), plus the
 # `flapping-flight` command. Keep this list the only place node executables are named.
 NODE_SCRIPTS = [
+    'recorder_node = flapping_flight.nodes.recorder_node:main',
+    'sim_node = sim_node.nodes.sim_node:main',
 ]
 CLI_SCRIPTS = [
     'flapping-flight = flapping_flight.cli:main',

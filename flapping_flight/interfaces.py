@@ -18,7 +18,7 @@ BODY_FRAME = 'base_link'
 SENSOR = 'sensor'        # best effort, keep last 10 (IMU, mocap, sim state)
 RELIABLE = 'reliable'    # reliable, keep last 10 (commands, lockstep tokens, telemetry)
 LATCHED = 'latched'      # reliable, transient local, keep last 1 (setpoints, mode/state)
-CLOCK = 'clock'          # reliable, keep last 1 (/clock in lockstep)
+CLOCK = 'clock'          # reliable, keep last 10 (/clock: lockstep answers every tick)
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ def qos_profile(name: str) -> Any:
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
     if name == CLOCK:
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
     raise ValueError(f'unknown QoS profile name {name!r}')

@@ -29,6 +29,7 @@
       initial:
         position: [0.0, 0.0, 0.0]   # m, torso CoM in W; z 0 means resting on the floor
         rpy: [0.0, 0.0, 0.0]        # rad, Z-Y-X roll, pitch, yaw
+        on_ground: true             # rest the base on the floor (position z is then ignored)
       command:
         # Commands outside these bounds are clamped (and counted); NaN/inf is an error.
         lower: [0.0, -3.0, -3.5, -0.15]   # u_z V, delta_v V, v_0 V, delta_sigma
@@ -66,3 +67,19 @@
       stroke_mid_std: 0.05          # rad, absolute N(0, std) rest position per side
       mass_std: 0.10                # relative, one N(1, std) factor per body (mass and inertia)
       resistance_std: 0.10          # relative, R * (1 + |N(0, std)|) per motor (only increases)
+
+# The sim_node process (flapping_flight's ROS shell over the plant).
+sim_node:
+  ros__parameters:
+    node:
+      mode: lockstep              # lockstep (same seed, same results) | realtime (wall-paced)
+      pipeline: true              # lockstep: the command of tick k answers the data up to t_(k-1)
+      seed: 0                     # seed of the randomized vehicle, biases and noise
+      randomize: true             # dynamics randomization at reset
+      sensor_noise: true
+      start_delay: 1.0            # s wall, wait after the controller is seen before the first tick
+      command_timeout: 2.0        # s wall; lockstep gives up waiting for a command after this
+      command_loss: motors_off    # what the plant gets when commands stop: hold | motors_off
+      realtime_stale: 0.05        # s sim; realtime: a newest command older than this is lost
+      wing_state_substeps: 10     # publish sim/wing_state every this many substeps (1 kHz)
+      diagnostics_period: 1.0     # s sim

@@ -185,7 +185,7 @@ class Initial:
 
     position: Vec3 = spec('m', 'torso CoM in W')
     rpy: Vec3 = spec('rad', 'Z-Y-X roll, pitch, yaw')
-    on_ground: bool = spec('', 'place the base on the floor (ignores position z)', default=True)
+    on_ground: bool = spec('', 'place the base on the floor (ignores position z)')
 
 
 @dataclass(frozen=True, slots=True)

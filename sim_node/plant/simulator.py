@@ -26,7 +26,7 @@ from . import physics
 from .config import PlantConfig, VehicleConfig
 from .model import BASE_GEOM, build_model, FLOOR_GEOM
 from .randomize import randomize_vehicle
-from ..sensors.models import SensorSuite, tilt_angle
+from ..sensors import models as sensor_models
 
 
 class PlantInputError(ValueError):
@@ -76,7 +76,7 @@ class Plant:
         self._out = np.zeros(physics.FINAL_WIDTH)
         self._badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._cmd = np.zeros(4)
-        self.sensors = SensorSuite(cfg.sensors, cfg.sim.gravity, self.dt)
+        self.sensors = sensor_models.SensorSuite(cfg.sensors, cfg.sim.gravity, self.dt)
         self.clamped_commands = 0
         self.k = 0
         self.vehicle: VehicleConfig = cfg.vehicle
@@ -295,8 +295,9 @@ class Plant:
             if not self._touching and abs(float(vel[2])) > crash.max_impact_speed:
                 reason = (f'touchdown at {abs(float(vel[2])):.2f} m/s '
                           f'(limit {crash.max_impact_speed})')
-            elif tilt_angle(rot) > crash.max_tilt:
-                reason = f'on the floor tilted {math.degrees(tilt_angle(rot)):.0f} deg'
+            elif sensor_models.tilt_angle(rot) > crash.max_tilt:
+                tilt = math.degrees(sensor_models.tilt_angle(rot))
+                reason = f'on the floor tilted {tilt:.0f} deg'
             else:
                 floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
                 base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, BASE_GEOM)

@@ -1,0 +1,1 @@
+"""rclpy shells of the flight stack: declare parameters, convert messages, call a core."""

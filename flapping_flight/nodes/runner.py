@@ -1,0 +1,69 @@
+"""Process entry point shared by every node: init, spin, clean shutdown, exit code.
+
+Follows the Jazzy examples: ``rclpy.init``, build the node, spin an executor, catch
+KeyboardInterrupt and ExternalShutdownException (SIGINT and SIGTERM), destroy the node and
+``try_shutdown``. The executor is the SingleThreadedExecutor: the experimental EventsExecutor of
+rclpy 7.1.6 costs half the CPU per message (RCLPY_PERF.md) but, measured here, never fires a
+wall-clock timer and never returns from ``spin()`` on SIGINT/SIGTERM, so it is opt-in
+(``$FLAPPING_FLIGHT_EXECUTOR=events``) for nodes without timers. Never the
+MultiThreadedExecutor. A node started with an invalid parameter exits with status 2 and a
+message naming the file and key.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Any, Callable
+
+from .params import ParameterFileError
+
+ENV_EXECUTOR = 'FLAPPING_FLIGHT_EXECUTOR'
+
+
+def make_executor() -> Any:
+    """Return the executor: SingleThreadedExecutor unless ``$FLAPPING_FLIGHT_EXECUTOR=events``."""
+    from rclpy.executors import SingleThreadedExecutor
+    if os.environ.get(ENV_EXECUTOR, 'single') != 'events':
+        return SingleThreadedExecutor()
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor()
+    return EventsExecutor()
+
+
+def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> int:
+    """Run one node until shutdown; return the process exit code.
+
+    The node may set an integer attribute ``exit_code`` (default 0) before it calls
+    ``rclpy.shutdown`` itself, to end the process with that status.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = make_executor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        finally:
+            executor.shutdown()
+    except ParameterFileError as exc:
+        sys.stderr.write(f'{exc}\n')
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            code = code or int(getattr(node, 'exit_code', 0))
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

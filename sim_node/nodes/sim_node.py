@@ -1,0 +1,333 @@
+"""sim_node: the 10 kHz MuJoCo plant as a ROS 2 node, in lockstep or real time.
+
+Publishes /clock, imu/data_raw and imu/mag (1 kHz), mocap/pose (200 Hz, stamped at capture and
+delivered 25 ms late), sim/ground_truth (500 Hz), sim/wing_state (decimated) and /diagnostics;
+subscribes wingbeat_cmd; serves sim/reset.
+
+Lockstep (default): after integrating tick k the node publishes its sensor samples and /clock,
+then integrates the next tick only when the command answering the right data has arrived. The
+command carries the stamp of the data it answers; with ``node.pipeline`` the command applied
+during tick k answers the data up to t_(k-1), so the plant integrates while the stack computes
+(as the authors' simulator and a real onboard loop do: the observation is one period old).
+`sim_node.lockstep.ClosedLoop` runs the same schedule without ROS. When no command comes within
+``node.command_timeout`` wall seconds the node logs it and runs on in real time with the
+``node.command_loss`` policy until commands return.
+
+Real time: a thread paces ticks to the wall clock and applies the newest command; a command
+older than ``node.realtime_stale`` counts as lost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import threading
+import time
+
+from flapping_flight.config import load_params, spec
+from flapping_flight.interfaces import (CLOCK_TOPIC, DIAGNOSTICS, GROUND_TRUTH, IMU_RAW, MAG,
+                                        MOCAP_POSE, qos_profile, SIM_RESET, WING_STATE,
+                                        WINGBEAT_CMD)
+from flapping_flight.nodes import convert
+from flapping_flight.nodes.diagnostics import diagnostic_array, ERROR, OK, WARN
+from flapping_flight.nodes.params import ConfigParameters
+from flapping_flight.nodes.runner import run_node
+import numpy as np
+from rclpy.node import Node
+
+from ..plant import Plant, PlantInputError, SimulationDiverged
+from ..plant.config import (PlantConfig, RandomizationConfig, SensorConfig, SimConfig,
+                            VehicleConfig)
+from ..plant.physics import COL
+
+
+@dataclass(frozen=True, slots=True)
+class SimNodeConfig:
+    """Settings of the sim_node process (params/sim.yaml `sim_node.node`)."""
+
+    mode: str = spec('', 'lockstep or realtime', choices=('lockstep', 'realtime'))
+    pipeline: bool = spec('', 'lockstep pipelined by one tick')
+    seed: int = spec('-', 'seed of the run', lo=0)
+    randomize: bool = spec('', 'dynamics randomization at reset')
+    sensor_noise: bool = spec('', 'sensor noise and biases')
+    start_delay: float = spec('s', 'wall wait after the controller appears', lo=0.0)
+    command_timeout: float = spec('s', 'lockstep wait for a command (wall)', lo=0.01)
+    command_loss: str = spec('', 'plant input when commands stop',
+                             choices=('hold', 'motors_off'))
+    realtime_stale: float = spec('s', 'realtime: newest command older than this is lost',
+                                 lo=0.0)
+    wing_state_substeps: int = spec('substeps', 'sim/wing_state decimation', lo=1)
+    diagnostics_period: float = spec('s', 'sim-time period of /diagnostics', lo=0.01)
+
+
+class _Stopped(Exception):
+    """The plant stopped for good (the error is logged); unwinds the current callback."""
+
+
+class SimNode(Node):
+    """The plant behind the graph's sensor and command topics."""
+
+    def __init__(self) -> None:
+        super().__init__('sim_node')
+        vparams = load_params('vehicle.yaml')
+        sparams = load_params('sim.yaml', node='sim_node')
+        self._vehicle = ConfigParameters(self, 'vehicle', VehicleConfig, vparams['vehicle'])
+        self._sim = ConfigParameters(self, 'sim', SimConfig, sparams['sim'])
+        self._sensors = ConfigParameters(self, 'sensors', SensorConfig, sparams['sensors'])
+        self._random = ConfigParameters(self, 'randomization', RandomizationConfig,
+                                        sparams['randomization'])
+        self._node = ConfigParameters(self, 'node', SimNodeConfig, sparams['node'])
+        cfg = self._node.value
+        self.plant_cfg = PlantConfig(self._vehicle.value, self._sim.value, self._sensors.value,
+                                     self._random.value)
+        self.plant = Plant(self.plant_cfg, seed=cfg.seed, randomize=cfg.randomize,
+                           sensor_noise=cfg.sensor_noise)
+        self.period = self.plant.n_sub * self.plant.dt
+        self._lock = threading.RLock()
+        self._pubs = {t.name: self.create_publisher(t.msg_type, t.name, qos_profile(t.qos))
+                      for t in (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, GROUND_TRUTH, WING_STATE,
+                                DIAGNOSTICS)}
+        self.create_subscription(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name, self._on_command,
+                                 qos_profile(WINGBEAT_CMD.qos))
+        self.create_service(SIM_RESET.srv_type, SIM_RESET.name, self._on_reset)
+        self.exit_code = 0
+        self._time_offset = 0.0
+        self._reset_plant(cfg.seed)
+        self._started = False
+        self._seen_controller = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._diag_wall = time.monotonic()
+        self._diag_sim = 0.0
+        self._next_diag = 0.0
+        self._wall = self.create_timer(0.05, self._watchdog)
+        self.get_logger().info(
+            f'{cfg.mode} plant ready: {self.plant.n_sub} substeps of {self.plant.dt * 1e3:g} ms '
+            f'per {self.period * 1e3:g} ms tick, seed {cfg.seed}, randomize {cfg.randomize}')
+
+    # ----------------------------------------------------------------- state and reset
+    def _reset_plant(self, seed: int | None) -> None:
+        self.state = self.plant.reset(seed=seed)
+        self.tick = 0
+        self.commands: dict[int, np.ndarray] = {}
+        self.last_cmd = np.zeros(4)
+        self.latest = (np.zeros(4), -1.0)
+        self.counters = {'ticks': 0, 'rejected_commands': 0, 'timeouts': 0, 'late_commands': 0,
+                         'lost_ticks': 0}
+        self.command_lost = False
+        self._wait_since = time.monotonic()
+
+    def _on_reset(self, request, response):  # noqa: ARG002 - Trigger has an empty request
+        with self._lock:
+            self._time_offset += self.plant.t
+            self._reset_plant(None)
+        response.success = True
+        response.message = f'plant reset on the ground at sim time {self._time_offset:.3f} s'
+        self.get_logger().info(response.message)
+        if self._node.value.mode == 'lockstep' and self._started:
+            self._advance_safely()
+        return response
+
+    # ------------------------------------------------------------------------ commands
+    def _on_command(self, msg) -> None:
+        try:
+            cmd, stamp = convert.command_fields(msg)
+        except convert.MalformedCommand as exc:
+            self.counters['rejected_commands'] += 1
+            self.get_logger().warn(f'rejected {WINGBEAT_CMD.name}: {exc}; holding the last '
+                                   f'safe command', throttle_duration_sec=1.0)
+            return
+        with self._lock:
+            tick = int(round((stamp - self._time_offset) / self.period))
+            if self._node.value.mode == 'realtime':
+                if stamp >= self.latest[1]:
+                    self.latest = (cmd, stamp)
+                return
+            self.commands[tick] = cmd
+            if self.command_lost:
+                self.get_logger().info(f'{WINGBEAT_CMD.name} is back: lockstep resumes')
+                self.command_lost = False
+        if self._started:
+            self._advance_safely()
+
+    def _advance_safely(self) -> None:
+        try:
+            self._advance()
+        except _Stopped:
+            pass
+
+    def _needed_stamp_tick(self, n: int) -> int:
+        """Return the data tick (stamp index) whose answer drives tick n."""
+        return n - 1 if self._node.value.pipeline else n
+
+    # ------------------------------------------------------------------------ stepping
+    def _advance(self) -> None:
+        """Integrate as many lockstep ticks as the received commands allow."""
+        with self._lock:
+            while not self.command_lost:
+                need = self._needed_stamp_tick(self.tick)
+                if need <= 0:
+                    cmd = np.zeros(4)
+                elif need in self.commands:
+                    cmd = self.commands.pop(need)
+                    for old in [k for k in self.commands if k < need]:
+                        del self.commands[old]
+                else:
+                    return
+                self._integrate(cmd)
+                self._wait_since = time.monotonic()
+
+    def _integrate(self, cmd: np.ndarray) -> None:
+        try:
+            result = self.plant.step(cmd)
+        except (PlantInputError, SimulationDiverged) as exc:
+            self.get_logger().fatal(f'plant stopped: {exc}')
+            self.exit_code = 3
+            self._stop.set()
+            import rclpy
+            rclpy.try_shutdown(context=self.context)
+            raise _Stopped() from exc
+        self.last_cmd = cmd
+        self.state = result.state
+        self.tick += 1
+        self.counters['ticks'] += 1
+        self._publish(result)
+
+    def _publish(self, result) -> None:
+        off = self._time_offset
+        pubs = self._pubs
+        for s in result.sensors.imu:
+            pubs[IMU_RAW.name].publish(convert.imu_msg(_shift(s, off)))
+        for s in result.sensors.mag:
+            pubs[MAG.name].publish(convert.mag_msg(_shift(s, off)))
+        for s in result.sensors.mocap:
+            pubs[MOCAP_POSE.name].publish(convert.pose_msg(_shift_mocap(s, off)))
+        state = result.state
+        pubs[GROUND_TRUTH.name].publish(convert.odometry_msg(
+            state.t + off, state.position, state.quat, state.velocity, state.omega))
+        step = self._node.value.wing_state_substeps
+        k0 = self.plant.k - self.plant.n_sub
+        snap = result.snapshot
+        for i in range((-k0) % step, snap.shape[0], step):
+            pubs[WING_STATE.name].publish(convert.wing_state_msg(
+                (k0 + i) * self.plant.dt + off, snap[i, COL['wing_angles']],
+                snap[i, COL['wing_rates']]))
+        from rosgraph_msgs.msg import Clock
+        now = state.t + off
+        pubs[CLOCK_TOPIC.name].publish(Clock(clock=convert.to_stamp(now)))
+        if now >= self._next_diag:
+            self._diagnostics(now)
+
+    def _diagnostics(self, now: float) -> None:
+        cfg = self._node.value
+        wall = time.monotonic()
+        rtf = (now - self._diag_sim) / max(wall - self._diag_wall, 1e-9)
+        self._diag_wall, self._diag_sim = wall, now
+        self._next_diag = now + cfg.diagnostics_period
+        level, message = OK, 'running'
+        if self.plant.crashed:
+            level, message = ERROR, f'crashed: {self.plant.crash_reason}'
+        elif self.command_lost:
+            level, message = WARN, f'commands lost: {cfg.command_loss}'
+        values = dict(self.counters, mode=cfg.mode, real_time_factor=rtf, sim_time=now,
+                      clamped_commands=self.plant.clamped_commands,
+                      contact=self.state.contact)
+        self._pubs[DIAGNOSTICS.name].publish(diagnostic_array(
+            convert.to_stamp(now), 'sim_node', level, message, values))
+
+    # ---------------------------------------------------------------- start, watchdog
+    def _watchdog(self) -> None:
+        cfg = self._node.value
+        if not self._started:
+            if self.count_publishers(WINGBEAT_CMD.name) == 0:
+                return
+            if self._seen_controller is None:
+                self._seen_controller = time.monotonic()
+            if time.monotonic() - self._seen_controller < cfg.start_delay:
+                return
+            self._started = True
+            self.get_logger().info('controller seen: starting the plant')
+            if cfg.mode == 'realtime':
+                self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
+                self._thread.start()
+            else:
+                self._advance_safely()
+            return
+        if cfg.mode != 'lockstep' or self.command_lost:
+            return
+        if time.monotonic() - self._wait_since > cfg.command_timeout:
+            with self._lock:
+                self.counters['timeouts'] += 1
+                self.command_lost = True
+            waiting_for = self._needed_stamp_tick(self.tick) * self.period
+            self.get_logger().error(
+                f'no {WINGBEAT_CMD.name} answering t={waiting_for:.3f} s within '
+                f'{cfg.command_timeout} s: running on in real time with {cfg.command_loss} '
+                f'until commands return')
+            self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
+            self._thread.start()
+
+    def _loss_command(self) -> np.ndarray:
+        return self.last_cmd.copy() if self._node.value.command_loss == 'hold' else np.zeros(4)
+
+    def _realtime_loop(self) -> None:
+        """Pace ticks to the wall clock (realtime mode, or lockstep while commands are lost)."""
+        cfg = self._node.value
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                if cfg.mode == 'lockstep' and not self.command_lost:
+                    self._wait_since = time.monotonic()
+                    break
+                if cfg.mode == 'lockstep':
+                    cmd = self._loss_command()
+                    self.counters['lost_ticks'] += 1
+                else:
+                    cmd, stamp = self.latest
+                    now = self.plant.t + self._time_offset
+                    expected = now - self.period * (2 if cfg.pipeline else 1)
+                    if stamp < 0.0 or now - stamp > cfg.realtime_stale:
+                        cmd = self._loss_command() if stamp >= 0.0 else np.zeros(4)
+                        if stamp >= 0.0:
+                            self.counters['lost_ticks'] += 1
+                    elif stamp < expected - 1e-9:
+                        self.counters['late_commands'] += 1
+                try:
+                    self._integrate(cmd)
+                except _Stopped:
+                    return
+            next_t += self.period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.1:
+                next_t = time.monotonic()
+        if cfg.mode == 'lockstep':
+            self._advance_safely()
+
+    def close(self) -> None:
+        """Stop the real-time thread."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+
+def _shift(sample, offset: float):
+    if offset == 0.0:
+        return sample
+    return type(sample)(sample.t + offset, *[getattr(sample, f) for f in sample.__slots__[1:]])
+
+
+def _shift_mocap(sample, offset: float):
+    if offset == 0.0:
+        return sample
+    return type(sample)(sample.t_capture + offset, sample.t_arrival + offset, sample.position,
+                        sample.quat)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run sim_node."""
+    return run_node(SimNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
