@@ -20,11 +20,11 @@ FLYING_MODES = (MODE_TAKEOFF, MODE_HOVER, MODE_TRACK, MODE_LAND, MODE_EMERGENCY)
 
 @dataclass(frozen=True)
 class AxisStats:
-    """Mean (signed), RMS and max |.| of one axis' error [mm]."""
+    """Mean (signed), RMS and peak (max |.|) of one axis' error [mm]."""
 
     mean: float
     rms: float
-    max: float
+    peak: float
 
 
 @dataclass(frozen=True)
@@ -42,14 +42,14 @@ class TrackingTable:
                 for part in ('transient', 'steady')} | {
             'transient_seconds': self.transient_seconds, 'steady_seconds': self.steady_seconds}
 
-    def format(self) -> str:
+    def text(self) -> str:
         """Return the table as text in the paper's layout."""
         lines = ['axis | transient mean / RMS / max [mm] | steady-state mean / RMS / max [mm]',
                  '-----|----------------------------------|-----------------------------------']
         for i, axis in enumerate('xyz'):
             a, b = self.transient[i], self.steady[i]
-            lines.append(f'  {axis}  | {a.mean:8.2f} / {a.rms:6.2f} / {a.max:7.2f}    |'
-                         f' {b.mean:8.2f} / {b.rms:6.2f} / {b.max:7.2f}')
+            lines.append(f'  {axis}  | {a.mean:8.2f} / {a.rms:6.2f} / {a.peak:7.2f}    |'
+                         f' {b.mean:8.2f} / {b.rms:6.2f} / {b.peak:7.2f}')
         lines.append(f'({self.transient_seconds:.1f} s transient, '
                      f'{self.steady_seconds:.1f} s steady state)')
         return '\n'.join(lines)
@@ -97,7 +97,7 @@ def average_tables(tables: list[TrackingTable]) -> TrackingTable:
     def avg(part: str) -> tuple[AxisStats, AxisStats, AxisStats]:
         return tuple(AxisStats(*(float(np.nanmean([getattr(getattr(tb, part)[i], f)
                                                   for tb in tables]))
-                                 for f in ('mean', 'rms', 'max'))) for i in range(3))
+                                 for f in ('mean', 'rms', 'peak'))) for i in range(3))
     return TrackingTable(transient=avg('transient'), steady=avg('steady'),
                          transient_seconds=sum(tb.transient_seconds for tb in tables),
                          steady_seconds=sum(tb.steady_seconds for tb in tables))

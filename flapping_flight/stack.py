@@ -21,14 +21,13 @@ import math
 import os
 from typing import Sequence
 
-import numpy as np
-
 from flapping_flight.control import (ControllerParams, Estimate, load_controller_params,
                                      Residual, Supervisor)
 from flapping_flight.datatypes import ImuSample, MagSample, MocapSample
 from flapping_flight.estimation import (AttitudeEstimate, load_marg_config,
                                         load_position_config, MargConfig, MargFilter,
                                         PositionConfig, PositionEstimate, PositionFilter)
+import numpy as np
 
 PathLike = str | os.PathLike
 

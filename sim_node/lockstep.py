@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 from flapping_flight.control import Residual
 from flapping_flight.datatypes import ImuSample, MagSample, MocapSample, SensorBatch
-from flapping_flight.stack import FlightStack, stamp_seconds, StackConfig, StackOutput
+from flapping_flight.stack import FlightStack, StackConfig, StackOutput, stamp_seconds
 import numpy as np
 
 from .plant import Plant, PlantConfig, TickResult
@@ -107,7 +107,7 @@ class ClosedLoop:
 
     @property
     def supervisor(self):
-        """The stack's supervisor (send takeoff/land/setpoint requests here)."""
+        """Return the stack's mode logic, which takes takeoff, land and setpoint requests."""
         return self.stack.supervisor
 
     def step(self) -> StackOutput:
