@@ -213,3 +213,15 @@ def test_crash_is_detected_when_landing_on_a_wing():
         state = plant.step([0, 0, 0, 0]).state
         crashed |= state.crashed
     assert crashed and plant.crashed and plant.crash_reason
+
+
+def test_imu_reads_zero_specific_force_in_free_fall():
+    """A real accelerometer in free fall reads ~0; the 'flappy' model reads -g-free dv/dt."""
+    vacuum = dataclasses.replace(CFG, vehicle=dataclasses.replace(
+        CFG.vehicle, aero=dataclasses.replace(CFG.vehicle.aero, air_density=0.0)))
+    plant = Plant(vacuum, seed=0, randomize=False, sensor_noise=False, actuation_noise=False)
+    plant.reset(position=(0.0, 0.0, 3.0), rpy=(0.3, -0.2, 1.0))
+    accel = []
+    for _ in range(50):
+        accel += [s.accel for s in plant.step([0, 0, 0, 0]).sensors.imu]
+    assert np.allclose(accel, 0.0, atol=1e-6)
