@@ -216,7 +216,7 @@ def test_crash_is_detected_when_landing_on_a_wing():
 
 
 def test_imu_reads_zero_specific_force_in_free_fall():
-    """A real accelerometer in free fall reads ~0; the 'flappy' model reads -g-free dv/dt."""
+    """A real accelerometer reads zero specific force in free fall, whatever the attitude."""
     vacuum = dataclasses.replace(CFG, vehicle=dataclasses.replace(
         CFG.vehicle, aero=dataclasses.replace(CFG.vehicle.aero, air_density=0.0)))
     plant = Plant(vacuum, seed=0, randomize=False, sensor_noise=False, actuation_noise=False)
