@@ -1,0 +1,57 @@
+# The simulated node graph (ARCHITECTURE.md 1, 3): one entry per node process, read by
+# `flapping-flight launch sim` (flapping_flight/bringup.py, which validates it) and by
+# launch/sim.launch.py. Not a ROS parameter file: it names the parameter files each node gets.
+#   name        node name (-r __node:=name); parameter files' sections are keyed by it
+#   executable  console script of this package (lib/flapping_flight/<executable>)
+#   params      files in params/, passed in order as --params-file
+#   parameters  overrides (-p name:key:=value), checked against the keys of those files
+#   remaps      topic remappings from: to (-r from:=to)
+#   required    when this node exits, the launcher stops the graph and exits non-zero
+#   enabled_by  the node starts only with this launcher flag (record: --record)
+schema_version: 1
+graph: sim
+shutdown:
+  sigint_timeout: 5.0        # s wall, SIGINT to SIGTERM (the recorder closes its bag; launch's 5 s)
+  sigterm_timeout: 3.0       # s wall, SIGTERM to SIGKILL
+# Launcher options (--mode, --seed, --bag) and the node parameters they set.
+options:
+  mode:
+    sim_node: node.mode
+  seed:
+    sim_node: node.seed
+  bag:
+    recorder_node: recorder.output
+nodes:
+  # First, so that it is subscribed before the plant starts (sim_node waits for the controller).
+  - name: recorder_node
+    executable: recorder_node
+    params: [recorder.yaml]
+    parameters: {use_sim_time: true}
+    enabled_by: record
+    required: false           # a failed bag must not end a flight; its failure is reported
+  - name: sim_node
+    executable: sim_node
+    params: [vehicle.yaml, sim.yaml]
+    parameters: {use_sim_time: false}   # publishes /clock
+    required: true
+  - name: marg_fusion_node
+    executable: marg_fusion_node
+    params: [stack.yaml]
+    parameters: {use_sim_time: true}
+    required: true
+  - name: position_fusion_node
+    executable: position_fusion_node
+    params: [stack.yaml]
+    parameters: {use_sim_time: true}
+    required: true
+  - name: controller_node
+    executable: controller_node
+    params: [stack.yaml]
+    parameters: {use_sim_time: true}
+    required: true
+  - name: policy_node
+    executable: policy_node
+    params: [policy.yaml]
+    parameters: {use_sim_time: true}
+    # Not required: the controller drops a stale residual and flies on the nominal law.
+    required: false

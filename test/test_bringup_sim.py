@@ -1,0 +1,126 @@
+"""``flapping-flight launch sim`` with the real node executables that exist: start, stop, bag.
+
+sim_node and recorder_node run as real processes on their own domain; the launcher's options
+must reach them (the seed and mode in sim_node's start log), SIGINT must stop both cleanly
+(the recorder closes its bag) and the bag must read back undamaged.
+"""
+
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from flapping_flight.bag.reader import BagReader
+from flapping_flight.bringup import find_executable, load_graph
+import pytest
+
+DOMAIN_ID = 80
+START_TIMEOUT = 30.0  # s; sim_node builds the MuJoCo model and may compile numba code
+
+
+class _Run:
+    """A ``flapping-flight launch`` process whose output lines are collected as they come."""
+
+    def __init__(self, *args: str) -> None:
+        cmd = [sys.executable, '-m', 'flapping_flight.cli', 'launch', *args]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        self.lines: list[str] = []
+        self.readers = [threading.Thread(target=self._collect, args=(s,), daemon=True)
+                        for s in (self.proc.stdout, self.proc.stderr)]
+        for r in self.readers:
+            r.start()
+
+    def _collect(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip('\n'))
+
+    def wait_for(self, *needles: tuple[str, str], timeout: float = START_TIMEOUT) -> list[str]:
+        """Wait for one line per (prefix, text) pair; return those lines."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            found = [next((x for x in list(self.lines) if x.startswith(p) and t in x), None)
+                     for p, t in needles]
+            if all(found):
+                return found
+            assert self.proc.poll() is None, self.text()
+            time.sleep(0.05)
+        raise AssertionError(f'no {needles} within {timeout} s:\n{self.text()}')
+
+    def stop(self, timeout: float = 20.0) -> tuple[int, float]:
+        """SIGINT the launcher; return its exit status and the seconds it took."""
+        t0 = time.monotonic()
+        self.proc.send_signal(signal.SIGINT)
+        code = self.proc.wait(timeout=timeout)
+        for r in self.readers:
+            r.join(timeout=5.0)
+        return code, time.monotonic() - t0
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+
+    def text(self) -> str:
+        return '\n'.join(self.lines)
+
+
+@pytest.mark.ros
+def test_launch_sim_starts_and_stops_the_real_nodes(tmp_path: Path) -> None:
+    bag = tmp_path / 'run.mcap'
+    run = _Run('sim', '--only', 'sim_node', 'recorder_node', '--bag', str(bag), '--seed', '5',
+               '--mode', 'realtime', '--domain-id', str(DOMAIN_ID))
+    try:
+        ready, recording = run.wait_for(('[sim_node]', 'ready'),
+                                        ('[recorder_node]', 'recording to'))
+        # The launcher's --seed and --mode beat sim.yaml's own sim_node section.
+        assert 'realtime plant ready' in ready and 'seed 5' in ready, ready
+        assert str(bag) in recording
+        code, seconds = run.stop()
+    finally:
+        run.kill()
+    lines, text = run.lines, run.text()
+    assert code == 0, text
+    assert seconds < 5.0, f'stop took {seconds:.1f} s\n{text}'  # no escalation needed
+    assert 'sim_node stopped (exit code 0)' in text
+    assert 'recorder_node stopped (exit code 0)' in text
+    assert 'SIGTERM' not in text.replace('SIGINT received', '')
+    assert any(x.startswith('[recorder_node]') and 'closed' in x for x in lines), text
+    reader = BagReader(bag)
+    assert not reader.damaged
+
+
+@pytest.mark.ros
+def test_launch_sim_flies_the_installed_graph_and_records_it(tmp_path: Path) -> None:
+    graph = load_graph('sim')
+    installed = [n.name for n in graph.nodes if find_executable(n.executable) is not None]
+    if 'controller_node' not in installed:
+        pytest.skip('the flight stack nodes are not installed yet: nothing closes the loop')
+    bag = tmp_path / 'flight.mcap'
+    run = _Run('sim', '--only', *installed, '--bag', str(bag), '--domain-id', str(DOMAIN_ID + 1))
+    try:
+        run.wait_for(('[sim_node]', 'controller seen: starting the plant'))
+        # Let the lockstep loop run for a while (the recorder subscribes within 0.5 s).
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            assert run.proc.poll() is None, run.text()
+            time.sleep(0.1)
+        code, seconds = run.stop()
+    finally:
+        run.kill()
+    text = run.text()
+    assert code == 0, text
+    # Every node ended on the launcher's SIGINT, within its wait (no SIGTERM, no SIGKILL).
+    for name in installed:
+        assert f'{name} stopped (' in text, text
+    assert 'sending SIGTERM' not in text and 'sending SIGKILL' not in text, text
+    for name in ('sim_node', 'recorder_node'):
+        assert f'{name} stopped (exit code 0)' in text, text
+    reader = BagReader(bag)
+    assert not reader.damaged
+    counts = {name: info.message_count for name, info in reader.topics.items()}
+    # The loop closed through separate processes: plant output and the controller's commands.
+    for topic in ('/clock', '/imu/data_raw', '/wingbeat_cmd'):
+        assert counts.get(topic, 0) > 50, counts
