@@ -9,7 +9,15 @@ every ``writer.chunk_max_duration``, so the level is already on disk) and the me
 in the level's time window are counted per topic against what the publisher sent. The first
 level with any missing message ends the run; the value is the sent rate of the last complete
 level. Details go to stderr, with the recorder's own drop and stamp-gap counts (the payloads'
-header stamps advance one nominal period per message). ``--only NAME`` runs one measurement.
+header stamps advance one nominal period per message).
+
+``analyze_bag_s_per_wall_s``: seconds of flight `flapping-flight analyze` handles per wall
+second, the whole command's work (read every topic, Table I, escape metrics, rate report, the
+four PNG plots, report.md and analysis.json). The bag is a ``FLIGHT_S`` s ClosedLoop mission
+written as the graph publishes it (test/analysis_bags.py: all graph topics at full rate, about
+6,200 messages per second of flight): takeoff, hover, the escape's setpoint jump, hover, land.
+The best of ``ANALYZE_RUNS`` warm runs counts (the first run also pays imports); stderr splits
+the time into metrics and outputs. ``--only NAME`` runs one measurement.
 """
 
 import argparse
@@ -33,6 +41,8 @@ MULTIPLES = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 14, 16)
 TICK_S = 0.002           # s, publisher burst period (the 500 Hz lockstep tick)
 POOL = 64                # distinct payloads per topic
 WAIT_S = 60.0            # s, bound on any wait for a process
+FLIGHT_S = 20.0          # s of flight in the analysis benchmark's bag
+ANALYZE_RUNS = 3
 
 
 def graph_topics() -> list:
@@ -214,8 +224,46 @@ def measure_recorder() -> float:
     return best
 
 
+def _mission_bag(path: Path) -> float:
+    """Write the analysis benchmark's flight bag; return its duration [s]."""
+    import math
+    sys.path.insert(0, str(ROOT / 'test'))
+    from analysis_bags import escape, fly_bag, land, takeoff
+    script = [(0.5, takeoff), (6.0, escape((-0.21, 0.0, 0.4), math.pi)), (12.0, land)]
+    return fly_bag(path, FLIGHT_S, script).duration
+
+
+def measure_analysis() -> float:
+    """Return analyze_bag_s_per_wall_s (see the module docstring)."""
+    from flapping_flight.bag.analysis import analyze_bag, write_outputs
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / 'mission.mcap'
+        t0 = time.perf_counter()
+        duration = _mission_bag(bag)
+        sys.stderr.write(f'  bag: {duration:.1f} s of flight written in '
+                         f'{time.perf_counter() - t0:.1f} s\n')
+        best = None
+        for run in range(ANALYZE_RUNS + 1):
+            t0 = time.perf_counter()
+            analysis = analyze_bag(bag)
+            t1 = time.perf_counter()
+            write_outputs(analysis, Path(tmp) / f'out{run}')
+            t2 = time.perf_counter()
+            sys.stderr.write(f'  run {run}{" (cold)" if run == 0 else ""}: metrics '
+                             f'{t1 - t0:.3f} s, plots and report {t2 - t1:.3f} s\n')
+            if run and (best is None or t2 - t0 < best[0]):
+                best = (t2 - t0, t1 - t0)
+        flight = analysis.duration_s
+        sys.stderr.write(f'  {flight:.1f} s of flight, '
+                         f'{sum(r.count for r in analysis.topics)} messages: best '
+                         f'{best[0]:.3f} s ({flight / best[1]:.0f}x real time for the metrics '
+                         f'alone)\n')
+    return flight / best[0]
+
+
 MEASUREMENTS = {
-    'recorder_msgs_per_s': measure_recorder,
+    'recorder_msgs_per_s': (measure_recorder, '.0f'),
+    'analyze_bag_s_per_wall_s': (measure_analysis, '.1f'),
 }
 
 
@@ -227,9 +275,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.publisher:
         return publisher_main()
-    for name, measure in MEASUREMENTS.items():
+    for name, (measure, fmt) in MEASUREMENTS.items():
         if args.only in (None, name):
-            print(f'{name}: {measure():.0f}', flush=True)
+            print(f'{name}: {measure():{fmt}}', flush=True)
     return 0
 
 

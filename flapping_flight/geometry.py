@@ -146,3 +146,19 @@ def quat_to_euler_floats(w: float, x: float, y: float, z: float) -> tuple[float,
     pitch = math.asin(max(-1.0, min(1.0, -r31)))
     yaw = wrap_angle(math.atan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z))
     return roll, pitch, yaw
+
+
+def quats_to_euler(q: npt.ArrayLike) -> FloatArray:
+    """Return (n, 3) (roll, pitch, yaw) in rad of (n, 4) quaternions (w, x, y, z), vectorized.
+
+    The array twin of `quat_to_euler_floats` (same Z-Y-X extraction, yaw in (-pi, pi],
+    quaternions need not be exactly unit).
+    """
+    a = np.asarray(q, dtype=float).reshape(-1, 4)
+    w, x, y, z = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    n2 = w * w + x * x + y * y + z * z
+    roll = np.arctan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z)
+    pitch = np.arcsin(np.clip(-2.0 * (x * z - w * y) / n2, -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z)
+    yaw = np.where(yaw <= -math.pi, yaw + 2.0 * math.pi, yaw)
+    return np.stack([roll, pitch, yaw], axis=1)
