@@ -121,6 +121,10 @@ def test_launch_sim_flies_the_installed_graph_and_records_it(tmp_path: Path) -> 
     reader = BagReader(bag)
     assert not reader.damaged
     counts = {name: info.message_count for name, info in reader.topics.items()}
-    # The loop closed through separate processes: plant output and the controller's commands.
-    for topic in ('/clock', '/imu/data_raw', '/wingbeat_cmd'):
-        assert counts.get(topic, 0) > 50, counts
+    # The loop closed through separate processes: in lockstep every plant tick (/clock, reliable)
+    # waited for a command (reliable), so the two counts match up to the pipelined tick, the
+    # tick in flight at the stop and the few ms between the recorder's two unsubscriptions
+    # (2 % + 3). The tick rate itself depends on the machine's load.
+    assert counts.get('/clock', 0) >= 10, counts
+    assert abs(counts['/clock'] - counts.get('/wingbeat_cmd', 0)) <= 0.02 * counts['/clock'] + 3
+    assert counts.get('/imu/data_raw', 0) > 0 and counts.get('/odom', 0) > 0, counts
