@@ -5,6 +5,7 @@ Every test starts ``flapping-flight launch <graph>`` as a process over dummy nod
 """
 
 from pathlib import Path
+import re
 import shlex
 import signal
 import time
@@ -216,3 +217,25 @@ def test_bad_override_exits_2_before_starting(dummies) -> None:
     assert proc.returncode == 2
     assert "--set: key 'one.dummy.exit_code=soon': expected an integer" in err
     assert not list((tmp / 'logs').glob('*.pid'))
+
+
+def test_start_failure_stops_the_nodes_already_started(dummies) -> None:
+    tmp, env = dummies
+    broken = tmp / 'bin' / 'broken'
+    broken.write_text('#!/nonexistent/interpreter\n')
+    broken.chmod(0o755)
+    graph = write_graph(tmp, [{'name': 'first'}, {'name': 'second', 'executable': 'broken'}])
+    proc = start_launcher(graph, env)
+    try:
+        out, err = proc.communicate(timeout=15.0)
+    finally:
+        kill_all(proc)
+    assert proc.returncode == 2, err
+    assert 'cannot start second' in err and 'stopping first' in err
+    started = re.search(r'started first \(pid (\d+)\)', err)
+    assert started, err
+    assert not alive(int(started.group(1)))
+    # It was stopped through the escalation's first step (SIGINT), possibly before it got as
+    # far as installing its own handler.
+    assert events(tmp / 'logs', 'first') in ([], ['SIGINT'])
+    assert 'SIGKILL' not in err
