@@ -7,7 +7,7 @@
 * ``wings.png``: wing stroke and rotation angles over a few wingbeats, and their per-wingbeat
   amplitude over the flight (sim/wing_state);
 * ``adaptation.png``: the controller's adapted parameters m_hat, d_z_hat, the torque trims
-  tau_0_hat and disturbances d_hat (controller/state).
+  tau_0_hat (solid) and disturbances d_hat (dashed) (controller/state).
 
 Figures are drawn with matplotlib's Agg canvas directly (no pyplot, no global backend change);
 lines are decimated to ``analysis.plot_points`` points. A plot whose data the bag lacks is
@@ -22,7 +22,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-DPI = 90
+DPI = 80
+TICKS = 5   # major ticks per axis at most: tick artists are most of matplotlib's drawing time
+
+
+def _lean(*axes: Any) -> None:
+    """Bound the tick count of every axis of `axes` (2-D or 3-D)."""
+    from matplotlib.ticker import MaxNLocator
+    for ax in axes:
+        for axis in (ax.xaxis, ax.yaxis, getattr(ax, 'zaxis', None)):
+            if axis is not None:
+                axis.set_major_locator(MaxNLocator(TICKS))
 
 
 def _figure(width: float, height: float) -> Any:
@@ -88,6 +98,7 @@ def plot_trajectory(analysis: Any, out_dir: Path) -> Path | None:
     ax2.grid(True, alpha=0.4)
     ax2.set_title('top down')
     ax2.legend(loc='best', fontsize=8)
+    _lean(ax3, ax2)
     fig.subplots_adjust(left=0.0, right=0.98, bottom=0.1, top=0.92, wspace=0.25)
     return _save(fig, out_dir / 'trajectory.png')
 
@@ -142,6 +153,7 @@ def plot_kinematics(analysis: Any, out_dir: Path) -> Path | None:
     axes[0].set_title('body kinematics (true state; dashed: completion, dotted: settled)')
     axes[0].legend(loc='best', fontsize=8)
     axes[-1].set_xlabel(xlabel)
+    _lean(*axes)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.05, top=0.96, hspace=0.12)
     return _save(fig, out_dir / 'kinematics.png')
 
@@ -166,37 +178,34 @@ def plot_wings(analysis: Any, out_dir: Path) -> Path | None:
         start = analysis.maneuvers[0].trigger.t0
     else:
         start = 0.5 * (wings.t[0] + wings.t[-1])
-    window = cfg.wing_zoom_wingbeats / f
     lo = np.searchsorted(wings.t, start)
-    hi = np.searchsorted(wings.t, start + window, side='right')
-    fig = _figure(11.0, 7.0)
-    axes = fig.subplots(2, 2)
+    hi = np.searchsorted(wings.t, start + cfg.wing_zoom_wingbeats / f, side='right')
+    fig = _figure(11.0, 6.5)
+    grid = fig.add_gridspec(2, 2)
+    zoom = (fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[1, 0]))
+    amp_ax = fig.add_subplot(grid[:, 1])
     deg = np.degrees(wings.angles)
     beats = (wings.t[lo:hi] - start) * f
-    names = ('left', 'right')
-    for row, (col_l, col_r, what) in enumerate(((0, 2, 'stroke'), (1, 3, 'rotation'))):
-        ax = axes[row, 0]
-        for col, side in zip((col_l, col_r), names):
-            ax.plot(beats, deg[lo:hi, col], lw=1.0, label=side)
-        ax.set_ylabel(f'{what} [deg]')
-        ax.grid(True, alpha=0.4)
-        ax.legend(loc='best', fontsize=8)
-    axes[1, 0].set_xlabel(f'wingbeats since t = {start:.3f} s')
-    axes[0, 0].set_title('wing angles')
     t_amp, amp = _per_wingbeat_amplitude(wings.t, deg, f)
     s = _thin(t_amp.size, cfg.plot_points)
-    for row, (col_l, col_r, what) in enumerate(((0, 2, 'stroke'), (1, 3, 'rotation'))):
-        ax = axes[row, 1]
-        for col, side in zip((col_l, col_r), names):
-            ax.plot(t_amp[s], amp[s, col], lw=1.0, label=side)
-        for m in analysis.maneuvers:
-            ax.axvline(m.trigger.t0, color='r', ls=':', lw=0.8)
-        ax.set_ylabel(f'{what} amplitude [deg]')
+    for ax, (col_l, col_r, what) in zip(zoom, ((0, 2, 'stroke'), (1, 3, 'rotation'))):
+        for col, side, style in ((col_l, 'left', '-'), (col_r, 'right', '--')):
+            ax.plot(beats, deg[lo:hi, col], style, lw=1.0, label=side)
+            amp_ax.plot(t_amp[s], amp[s, col], style, lw=1.0, label=f'{what} {side}')
+        ax.set_ylabel(f'{what} [deg]')
         ax.grid(True, alpha=0.4)
-    axes[1, 1].set_xlabel('t [s] (stamps)')
-    axes[0, 1].set_title('half peak-to-peak per wingbeat')
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.95, wspace=0.22,
-                        hspace=0.18)
+        ax.legend(loc='upper right', fontsize=8)
+    for m in analysis.maneuvers:
+        amp_ax.axvline(m.trigger.t0, color='r', ls=':', lw=0.8)
+    zoom[0].set_title('wing angles (sim/wing_state)')
+    zoom[1].set_xlabel(f'wingbeats since t = {start:.3f} s')
+    amp_ax.set_title('half peak-to-peak per wingbeat')
+    amp_ax.set_ylabel('amplitude [deg]')
+    amp_ax.set_xlabel('t [s] (stamps)')
+    amp_ax.grid(True, alpha=0.4)
+    amp_ax.legend(loc='lower right', fontsize=8)
+    _lean(*zoom, amp_ax)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.95, wspace=0.2, hspace=0.15)
     return _save(fig, out_dir / 'wings.png')
 
 
@@ -207,26 +216,25 @@ def plot_adaptation(analysis: Any, out_dir: Path) -> Path | None:
         return None
     s = _thin(ctrl.t.size, analysis.config.plot_points)
     t = ctrl.t[s]
-    rows = (('m_hat [g]', (('m_hat', 1e3),)),
-            ('d_z_hat [mN]', (('d_z_hat', 1e3),)),
-            ('tau_0_hat [mN m]', (('tau_x0_hat', 1e3), ('tau_y0_hat', 1e3),
-                                  ('tau_z0_hat', 1e3))),
-            ('d_hat [mN m]', (('d_roll_hat', 1e3), ('d_pitch_hat', 1e3),
-                              ('d_yaw_hat', 1e3))))
-    fig = _figure(8.0, 8.0)
+    rows = (('m_hat [g]', (('m_hat', '-', 'C0'),)),
+            ('d_z_hat [mN]', (('d_z_hat', '-', 'C0'),)),
+            ('torque trims [mN m]', (('tau_x0_hat', '-', 'C0'), ('tau_y0_hat', '-', 'C1'),
+                                     ('tau_z0_hat', '-', 'C2'), ('d_roll_hat', '--', 'C0'),
+                                     ('d_pitch_hat', '--', 'C1'), ('d_yaw_hat', '--', 'C2'))))
+    fig = _figure(8.0, 7.0)
     axes = fig.subplots(len(rows), 1, sharex=True)
     for ax, (ylabel, cols) in zip(axes, rows):
-        for name, scale in cols:
+        for name, style, color in cols:
             col = ctrl.get(name)
             if col is not None:
-                ax.plot(t, col[s] * scale, lw=1.0, label=name)
+                ax.plot(t, col[s] * 1e3, style, color=color, lw=1.0, label=name)
         for m in analysis.maneuvers:
             ax.axvline(m.trigger.t0, color='r', ls=':', lw=0.8)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.4)
-        if len(cols) > 1:
-            ax.legend(loc='best', fontsize=8)
+    axes[-1].legend(loc='best', fontsize=8, ncol=2)
     axes[0].set_title('adapted parameters (controller/state, flying samples)')
     axes[-1].set_xlabel('t [s] (controller time)')
-    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.07, top=0.95, hspace=0.12)
+    _lean(*axes)
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.08, top=0.95, hspace=0.12)
     return _save(fig, out_dir / 'adaptation.png')
