@@ -22,7 +22,11 @@ marg_fusion_node:
       fast_duration: 5.0              # s; fast gains fade linearly into the nominal ones
       large_error_threshold: 0.35     # rad (20 deg) of tilt or heading error ...
       large_error_persistence: 0.5    # s ... held this long restarts the fast phase (not a maneuver)
-      bias_freeze_error: 0.05         # rad; no bias integration above this error (anti-windup)
+      # Anti-windup: an error beyond this enters the bias integrator clipped to this size.
+      # (A hard freeze above 0.05 rad trapped runs whose unlearned bias, per-run up to 3 sigma
+      # = 0.09 rad/s plus the wingbeat's rectified coning rate, holds the nominal-gain error
+      # |rate error| / tilt_gain above it: 3-4 deg of pitch error for the whole flight.)
+      bias_clip_error: 0.05           # rad
       gyro_bias_limit: 0.2            # rad/s; > 6 sigma of the per-run bias (sim.yaml 0.03)
       accel_gate: 0.2                 # -; |mean f| outside g (1 +- 0.2) pauses the tilt correction
       mag_min_horizontal: 0.1         # -; horizontal share of the field (Earth: ~0.38, sim.yaml)
@@ -38,10 +42,15 @@ position_fusion_node:
   ros__parameters:
     position_fusion:
       schema_version: 1
-      # Noise model (continuous time), per world axis x, y, z. The accelerometer alone gives
-      # 0.5 m/s^2 at 1 kHz = 0.0158 m/s^2/sqrt(Hz) (sim.yaml); inflated for the 2 ms hold of the
-      # input and the attitude error it is rotated with. Checked by NEES, test_estimation_position.
-      accel_noise_density: [0.02, 0.02, 0.02]   # m/s^2/sqrt(Hz)
+      # Noise model (continuous time), per world axis x, y, z. The accelerometer's white noise
+      # alone is 0.5 m/s^2 at 1 kHz = 0.0158 m/s^2/sqrt(Hz) (sim.yaml), but in flight the
+      # per-tick input error is dominated by the wingbeat: the torso's acceleration (std 28, 4
+      # and 9 m/s^2 in x, y, z at 34 Hz and harmonics, with impulses at the wing-rotation stops)
+      # sampled at 1 kHz aliases into the band. Measured in closed-loop hover on the MuJoCo
+      # plant (input minus the true tick-mean acceleration, Welch PSD, 2-100 Hz): 0.12-0.25,
+      # 0.10-0.23, 0.34-0.38 m/s^2/sqrt(Hz). With 0.02 the filter was ~15x over-confident: the
+      # innovation gate rejected most captures and re-locked (hover z error 51 mm RMS).
+      accel_noise_density: [0.25, 0.2, 0.4]     # m/s^2/sqrt(Hz); measured (above)
       bias_random_walk: [0.1, 0.1, 0.05]        # m/s^2/sqrt(s); tilt leak g*dtheta moves in x, y
       mocap_position_std: 1.0e-4      # m; VICON, MODEL.md 6.2
       initial_position_std: 0.2       # m; prior of a position given to reset
@@ -98,14 +107,18 @@ controller_node:
         heading:
           lambda_psi: 400.0                 # 1/s; omega_z,eq = r_ref - lambda_psi e_psi
         attitude:                           # MODEL.md 8.4 table; roll, pitch, yaw
-          k_s1_per_gain: [0.7, 0.9, 0.001]  # V s/rad, V s/rad, s/rad; k_s1 = this * K_T
+          # Half the authors' [0.7, 0.9, 0.001]: on the MuJoCo plant the torque per command unit
+          # is 1.2x (roll), 1.8x (pitch), 1.7x (yaw) the force map's (MODEL.md 12.2) and the
+          # command acts two ticks late (pipelined graph); with the authors' values the roll
+          # loop limit-cycles at 12 Hz (delta_v std 1.7 V of the 2 V clip) and yaw at 22 Hz.
+          k_s1_per_gain: [0.35, 0.45, 0.0005]  # V s/rad, V s/rad, s/rad; k_s1 = this * K_T
           eps: [0.1, 0.1, 0.1]              # -
           h_margin: 0.2e-3                  # N m; h = (tau span) + (d span) + this
           k_eq: [0.05, 0.05, 0.001]         # -; k_i = k_eq^2 / (4 zeta^2)
           damping_ratio: 0.707              # -; zeta
           w_tau: [1.4e-3, 0.5e-3, 0.3e-3]   # N m; gamma = k_i / (W_tau^2 + W_d^2)
           w_d: [1.0e-3, 0.5e-3, 0.04e-3]    # N m
-          tau_initial: [-0.2788e-3, 0.1009e-3, 0.099e-3]   # N m; torque trims tau_0
+          tau_initial: [0.0, 0.0, 0.0]      # N m; torque trims tau_0: this plant's nominal ~0 (MODEL.md 12.2; Flappy: -0.2788e-3, 0.1009e-3, 0.099e-3, the real robot)
           tau_min: [-0.7e-3, -0.25e-3, -0.1e-3]            # N m
           tau_max: [0.7e-3, 0.25e-3, 0.1e-3]               # N m
           d_initial: [0.0, 0.0, 0.0]                       # N m; disturbances d
@@ -152,8 +165,8 @@ controller_node:
           transit_speed: 0.2                # m/s
           arrival_tolerance: 0.002          # m
           touchdown_error: 0.01             # m; motors off under 10 mm on every axis
-          touchdown_speed: 0.05             # m/s
-          touchdown_hold: 0.2               # s
+          touchdown_speed: 0.15             # m/s; of the 2 Hz-filtered estimate (still settling at contact)
+          touchdown_hold: 0.05              # s; short: a robot left thrusting on its base skids (~0.1 m/s)
           touchdown_timeout: 2.0            # s
         figure8:                            # x = 0.2 sin(2 pi t / 10), y = 0.1 sin(4 pi t / 10)
           amplitude: [0.2, 0.1]             # m
@@ -163,3 +176,18 @@ controller_node:
           yaw: 0.0                          # rad
           laps: 1                           # -
           ramp_time: 2.0                    # s; speed-up / slow-down of the time warp (ours)
+
+# Scripted flights of issue 4 (flapping_flight.missions; `flapping-flight fly`, the ROS demo).
+flight_missions:
+  ros__parameters:
+    missions:
+      schema_version: 1
+      times:
+        ground_wait: 2.0              # s; MARG alignment + fast phase learns the gyro bias (ours)
+        takeoff_timeout: 5.0          # s; no healthy estimate by then: the mission fails
+        pre_hover: 2.0                # s; hover after the takeoff before a trajectory (ours)
+        post_hover: 3.0               # s; hover after a trajectory before the landing (ours)
+        landing_timeout: 15.0         # s; > 0.4 m / 0.1 m/s descent + settling + touchdown hold
+      step:                           # altitude steps around the 0.4 m hover (ours; MODEL.md 8.3)
+        altitudes: [0.5, 0.3, 0.4]    # m, W z; steps of +0.1, -0.2, +0.1 m
+        dwell: 5.0                    # s; > 3 time constants of the 1.5 s step filter

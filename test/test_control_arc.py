@@ -15,6 +15,10 @@ PARAMS = load_controller_params()
 CFG = PARAMS.arc
 DT = 0.002
 L = {k: i for i, k in enumerate(TELEMETRY_LABELS)}
+# The authors' torque-loop gains and initial trims (MODEL.md 8.4), where stack.yaml retunes them
+# for the MuJoCo plant: the known answers of the tables are checked with the authors' values.
+FLAPPY = dataclasses.replace(CFG, attitude=dataclasses.replace(
+    CFG.attitude, k_s1_per_gain=(0.7, 0.9, 0.001), tau_initial=(-0.2788e-3, 0.1009e-3, 0.099e-3)))
 
 
 def _options(**kw):
@@ -29,7 +33,7 @@ HOVER = Reference((0.0, 0.0, 0.4))
 
 
 def test_derived_gains_match_the_authors_tables():
-    g = derive_gains(CFG)
+    g = derive_gains(FLAPPY)
     assert g.h_z == pytest.approx(0.115)
     assert g.eps_z == pytest.approx(0.092)
     assert g.k_robust_z == pytest.approx(0.035938, rel=1e-4)
@@ -47,7 +51,7 @@ def test_derived_gains_match_the_authors_tables():
 
 
 def test_first_tick_at_rest_is_the_feedforward():
-    arc = Arc(CFG)
+    arc = Arc(FLAPPY)
     cmd, tel = arc.step(0.0, _est(), HOVER, DT)
     fm, th = CFG.force_map, CFG.altitude.theta_initial
     # u_z = V_s + (m g - d_z) / K_Fz: 9.64 V with the ARC's 12 g and d_z = 0.1 mN.
@@ -200,8 +204,8 @@ def test_projection_keeps_estimates_in_bounds():
     assert _project(1.0, -5.0, 0.0, 1.0, 0.1) == 0.5         # at max, pulling in: move
     assert _project(0.9, 5.0, 0.0, 1.0, 0.1) == 1.0          # overshoot: clip
     assert _project(0.0, -1.0, 0.0, 1.0, 0.1) == 0.0
-    arc = Arc(CFG)
-    a, t = CFG.altitude, CFG.attitude
+    arc = Arc(FLAPPY)
+    a, t = FLAPPY.altitude, FLAPPY.attitude
     # Persistently too low and spinning: every estimate runs to its bound and stays there.
     for k in range(20000):
         arc.step(k * DT, _est(p=(0.0, 0.0, 0.2), w=(1.0, 1.0, 1.0)), HOVER, DT)

@@ -50,14 +50,17 @@ def test_mission_takeoff_hover_11s_land_motors_off_when_down():
     events = list(sup.events)
     assert [e.mode for e in events] == [Mode.TAKEOFF, Mode.HOVER, Mode.LAND, Mode.IDLE]
     off = next(i for i in range(len(t)) if t[i] > 1.0 and not cmd[i].any())
-    # Motors off only once down (on the floor) with every error under 10 mm ...
+    # Motors off only once down (within touchdown_error of the floor) with every error under
+    # 10 mm ...
     ref = tel[off - 1, [L['ref_x'], L['ref_y'], L['ref_z']]]
     assert np.abs(p[off] - ref).max() < SEQ.touchdown_error
-    assert body.on_ground and p[off, 2] < 1e-3
+    assert p[off, 2] < SEQ.touchdown_error and body.on_ground
     assert 'down' in events[-1].reason
-    # ... stay off afterwards, and the landing was soft.
+    # ... stay off afterwards, and the landing was soft (no harder than the descent plus a drop
+    # from the touchdown band).
     assert not cmd[off:].any()
-    assert body.impact_speed < SEQ.descent_speed + 0.05
+    g = PARAMS.arc.gravity
+    assert body.impact_speed < SEQ.descent_speed + math.sqrt(2.0 * g * SEQ.touchdown_error)
     assert sup.mode == Mode.IDLE
 
 

@@ -55,9 +55,11 @@ def test_hover_attitude_error_and_gyro_bias(config, seed):
     after = flt.ticks >= SETTLE_TIME
     assert np.all(rms(out['err'][after]) < RMS_LIMIT), rms(out['err'][after])
     assert np.all(np.abs(out['err'][after]) < SETTLED_LIMIT)
-    # The per-run gyro bias (sim.yaml: N(0, [0.02, 0.03, 0.015]) rad/s) is learned.
-    assert np.all(np.abs(out['bias'][-1] - flt.gyro_bias) < 0.005), (
-        out['bias'][-1], flt.gyro_bias)
+    # The per-run gyro bias (sim.yaml: N(0, [0.02, 0.03, 0.015]) rad/s) is learned. The
+    # estimate wanders by ~0.004 rad/s (1 sigma) with the wingbeat and the sensor noise, so the
+    # mean over the last 5 s is judged, not one sample.
+    learned = out['bias'][flt.ticks >= flt.ticks[-1] - 5.0].mean(axis=0)
+    assert np.all(np.abs(learned - flt.gyro_bias) < 0.005), (learned, flt.gyro_bias)
     assert out['healthy'][after].all()
 
 

@@ -27,6 +27,14 @@ def config():
 
 
 @pytest.fixture(scope='module')
+def synthetic_config(config):
+    # The synthetic flight's accelerometer error is white sensor noise only (0.0158
+    # m/s^2/sqrt(Hz), sim.yaml); stack.yaml's density is the flying plant's, whose wingbeat
+    # aliases into the 1 kHz samples. Covariance checks use the density of the flight flown.
+    return dataclasses.replace(config, accel_noise_density=(0.02, 0.02, 0.02))
+
+
+@pytest.fixture(scope='module')
 def marg_config():
     return load_marg_config()
 
@@ -221,7 +229,9 @@ def test_initialises_from_the_first_capture(config, marg_config):
 
 
 @pytest.mark.parametrize('seed', [6, 7])
-def test_half_second_dropout_stays_bounded_and_flags_health(config, marg_config, seed):
+def test_half_second_dropout_stays_bounded_and_flags_health(synthetic_config, marg_config,
+                                                            seed):
+    config = synthetic_config
     t0, t1 = 4.0, 4.5
     flt = hover(7.0, seed, motion=DRIFT, dropouts=((t0, t1),))
     quats = attitudes(flt, marg_config)
@@ -249,7 +259,8 @@ def test_half_second_dropout_stays_bounded_and_flags_health(config, marg_config,
     assert rms(out['err'][t > t1 + latency + 0.1]).max() < 0.5e-3
 
 
-def test_nees_is_consistent_over_seeded_runs(config, marg_config):
+def test_nees_is_consistent_over_seeded_runs(synthetic_config, marg_config):
+    config = synthetic_config
     # Mean normalised estimation error squared of (p, v), 6 dof: a covariance that were half
     # or twice the truth would land outside [0.5, 1.5] * 6.
     values = []

@@ -11,7 +11,7 @@ DT = 0.002
 
 
 def _mission(offset=(0.0, 0.0, 0.0), t_end=20.0, hover=2.0, floor=0.0):
-    """Fly the sequencer with an estimate = reference + offset (pinned at the floor)."""
+    """Fly the sequencer with an estimate = reference (pinned at the floor) + offset."""
     seq = Sequencer(CFG, PARAMS.reference.waypoint)
     seq.start(0.0, (0.05, -0.02, floor), 0.3, hover_duration=hover)
     t, log = 0.0, []
@@ -19,8 +19,9 @@ def _mission(offset=(0.0, 0.0, 0.0), t_end=20.0, hover=2.0, floor=0.0):
     while t < t_end and seq.phase != Phase.DOWN:
         t += DT
         ref = seq.update(t, est, (0.0, 0.0, 0.0))
-        est = np.array(ref.position) + offset
+        est = np.array(ref.position)
         est[2] = max(est[2], floor)
+        est += offset
         log.append((t, seq.phase, ref, est.copy()))
     return seq, log
 
@@ -45,7 +46,9 @@ def test_mission_phases_heights_and_motors_off_when_down():
     # Lands where it took off (same altitude), under the hover point, motors off.
     t_down, _, ref_down, est_down = log[-1]
     assert seq.phase == Phase.DOWN and not seq.motors_on
-    assert ref_down.position[2] == pytest.approx(0.0, abs=CFG.arrival_tolerance)
+    # The touchdown check starts once the descent is within touchdown_error of the ground.
+    assert 0.0 <= ref_down.position[2] <= CFG.touchdown_error
+    assert 0.0 <= est_down[2] < CFG.touchdown_error
     assert np.allclose(ref_down.position[:2], (0.05, -0.02), atol=1e-9)
     assert 'down' in seq.note
     descent = max(abs(r.velocity[2]) for t, p, r, _ in log if p == Phase.LAND)
@@ -60,7 +63,7 @@ def test_motors_stay_on_while_errors_exceed_10mm():
     seq, log = _mission(offset=(0.012, 0.0, 0.0), t_end=30.0)
     assert seq.phase == Phase.DOWN and 'pinned' in seq.note
     t_settle = next(t for t, p, r, _ in log
-                    if p == Phase.LAND and abs(r.position[2]) < CFG.arrival_tolerance)
+                    if p == Phase.LAND and r.position[2] <= CFG.touchdown_error)
     assert log[-1][0] - t_settle >= CFG.touchdown_timeout
     # 8 mm on every axis is under the limit: off after the hold time.
     seq, log = _mission(offset=(0.008, -0.008, 0.0))

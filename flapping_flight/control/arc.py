@@ -88,6 +88,20 @@ class Arc:
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
+    @property
+    def filtered_state(self) -> tuple[tuple[float, float, float],
+                                      tuple[float, float, float]] | None:
+        """The low-passed position [m, W] and velocity [m/s, W] of the last step, or None.
+
+        The filters (``filters.position_cutoff``) remove the torso's wingbeat jiggle, so this
+        is the cycle-averaged motion (what the touchdown check judges). None before the first
+        step after a reset.
+        """
+        if not self._started:
+            return None
+        p, v = self._pos, self._vel
+        return (p[0], p[1], p[2]), (v[0], v[1], v[2])
+
     def reset(self, estimate: Estimate | None = None) -> None:
         """Restart filters and adaptation from their initial values.
 

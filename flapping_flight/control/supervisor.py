@@ -128,6 +128,11 @@ class Supervisor:
         if len(self.events) > _MAX_EVENTS:
             del self.events[0]
 
+    @property
+    def last_reference(self) -> Reference | None:
+        """The reference of the last flying tick (None before the first takeoff)."""
+        return self._last_ref
+
     def pop_events(self) -> list[Event]:
         """Return and forget the mode changes recorded since the last call."""
         events, self.events = self.events, []
@@ -367,7 +372,11 @@ class Supervisor:
                 self._source = None
                 self._set_mode(t, Mode.HOVER, 'trajectory finished: hovering')
             return ref
-        ref = self.sequencer.update(t, est.position, est.velocity)
+        # The touchdown check judges the cycle-averaged state (the ARC's low-passed inputs):
+        # the torso's wingbeat jiggle alone is ~0.2 m/s peak.
+        filtered = self.arc.filtered_state
+        position, velocity = (est.position, est.velocity) if filtered is None else filtered
+        ref = self.sequencer.update(t, position, velocity)
         phase = self.sequencer.phase
         if phase == Phase.DOWN:
             self._set_mode(t, Mode.IDLE, f'landed, motors off ({self.sequencer.note})')

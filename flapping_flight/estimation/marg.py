@@ -85,8 +85,9 @@ class MargConfig:
                                         'fast phase', lo=0.0, hi=math.pi)
     large_error_persistence: float = spec('s', 'how long the large error must last', lo=0.0,
                                           hi=60.0)
-    bias_freeze_error: float = spec('rad', 'no bias integration on a channel whose error is '
-                                    'larger (anti-windup)', lo=0.0, hi=math.pi)
+    bias_clip_error: float = spec('rad', 'a channel error beyond this enters the bias '
+                                  'integrator clipped to this size (anti-windup)', lo=0.0,
+                                  hi=math.pi)
     gyro_bias_limit: float = spec('rad/s', 'bound on each gyro-bias component', lo=0.0, hi=10.0)
     accel_gate: float = spec('-', 'relative deviation of the mean specific force from g above '
                              'which the tilt correction pauses', lo=0.0, hi=10.0)
@@ -494,9 +495,15 @@ class MargFilter:
         # World-frame correction, taken to the body frame by q* (R_WB^T).
         self._corr = _rotate(w, -x, -y, -z, kt * e_tx, kt * e_ty, kh * e_h)
         if dt > 0.0:
-            freeze = cfg.bias_freeze_error
-            bt = kit * dt if tilt_ok and tilt_err <= freeze else 0.0
-            bh = kih * dt if head_ok and head_err <= freeze else 0.0
+            # Anti-windup by clipping, not freezing: a large error (a maneuver, a disturbed
+            # accelerometer) moves the bias at most as fast as an error of bias_clip_error, and
+            # an unlearned bias whose equilibrium error |rate error| / gain exceeds the clip
+            # is still learned (a hard freeze above it trapped such runs for good).
+            clip = cfg.bias_clip_error
+            bt = kit * dt * (min(1.0, clip / tilt_err) if tilt_err > 0.0 else 1.0) \
+                if tilt_ok else 0.0
+            bh = kih * dt * (min(1.0, clip / head_err) if head_err > 0.0 else 1.0) \
+                if head_ok else 0.0
             if bt != 0.0 or bh != 0.0:
                 dbx, dby, dbz = _rotate(w, -x, -y, -z, bt * e_tx, bt * e_ty, bh * e_h)
                 lim = cfg.gyro_bias_limit

@@ -4,9 +4,10 @@ The mission starts on the ground. Takeoff ramps the target straight up at the cl
 the hover altitude (through the fourth-order `WaypointFilter`, so p, v, a and jerk stay
 continuous); hover holds the point (it can be moved at the transit speed) for the hover duration
 or until `land` is called; landing ramps the target down at the descent speed to the altitude the
-robot took off from. The motors go off (phase DOWN) once the landing reference has settled, the
-estimate is within `touchdown_error` of it on every axis and slower than `touchdown_speed`, all
-for `touchdown_hold`; if the floor pins a lateral offset, only the vertical error counts after
+robot took off from. The motors go off (phase DOWN) once the landing reference is
+within `touchdown_error` of the ground, the estimate is within `touchdown_error` of the reference
+laterally and of the takeoff altitude vertically and slower than `touchdown_speed`, all for
+`touchdown_hold`; if the floor pins a lateral offset, only the vertical error counts after
 `touchdown_timeout`.
 """
 
@@ -147,13 +148,16 @@ class Sequencer:
     def _check_touchdown(self, t: float, ref: Reference, position: Sequence[float],
                          velocity: Sequence[float]) -> None:
         c = self.config
-        if not self.filter.arrived(t, c.arrival_tolerance):
+        # The check starts once the descent reference is within touchdown_error of the ground,
+        # not only once it has settled: the floor (the base, tilted by the trim attitude) stops
+        # the robot about then, and a robot left thrusting on its base skids.
+        if ref.position[2] > self._ground[2] + c.touchdown_error:
             return
         if self._t_settled is None:
             self._t_settled = t
         ex = abs(position[0] - ref.position[0])
         ey = abs(position[1] - ref.position[1])
-        ez = abs(position[2] - ref.position[2])
+        ez = abs(position[2] - self._ground[2])
         speed = math.sqrt(velocity[0] ** 2 + velocity[1] ** 2 + velocity[2] ** 2)
         slow = speed < c.touchdown_speed
         all_ok = slow and max(ex, ey, ez) < c.touchdown_error
