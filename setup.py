@@ -12,6 +12,7 @@ PACKAGE = 'flapping_flight'
 NODE_SCRIPTS = [
     'recorder_node = flapping_flight.nodes.recorder_node:main',
     'sim_node = sim_node.nodes.sim_node:main',
+    'hardware_bridge_node = sim_node.nodes.hardware_bridge_node:main',
 ]
 CLI_SCRIPTS = [
     'flapping-flight = flapping_flight.cli:main',

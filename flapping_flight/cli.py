@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'trigger': ('flapping_flight.services_cli', 'call escape/trigger (arm the escape maneuver)'),
     'takeoff': ('flapping_flight.services_cli', "call the controller's takeoff service"),
     'land': ('flapping_flight.services_cli', "call the controller's land service"),
+    'emulate-robot': ('sim_node.emulate', 'run the plant in real time behind the robot link'),
 }
 
 

@@ -73,13 +73,16 @@ ESCAPE_TRIGGER = Service('escape/trigger', 'std_srvs/srv/Trigger')
 TAKEOFF = Service('takeoff', 'std_srvs/srv/Trigger')
 LAND = Service('land', 'std_srvs/srv/Trigger')
 SIM_RESET = Service('sim/reset', 'std_srvs/srv/Trigger')
+#: Robot arming (hardware_bridge_node only; the simulated plant needs no arming).
+ARM = Service('arm', 'std_srvs/srv/Trigger')
+DISARM = Service('disarm', 'std_srvs/srv/Trigger')
 
 #: Joint names published on sim/wing_state, in TrueState.wing_angles order.
 WING_JOINTS = ('left_stroke', 'left_rotate', 'right_stroke', 'right_rotate')
 
 TOPICS = (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, IMU_FUSED, ODOM, SETPOINT, WINGBEAT_CMD,
           POLICY_RESIDUAL, CONTROLLER_STATE, GROUND_TRUTH, WING_STATE, DIAGNOSTICS)
-SERVICES = (ESCAPE_TRIGGER, TAKEOFF, LAND, SIM_RESET)
+SERVICES = (ESCAPE_TRIGGER, TAKEOFF, LAND, SIM_RESET, ARM, DISARM)
 
 
 def qos_profile(name: str) -> Any:

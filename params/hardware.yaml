@@ -19,6 +19,10 @@ hardware_bridge_node:
     bridge:
       url: udp://127.0.0.1:14560    # robot link; serial:///dev/ttyUSB0?baud=2000000 on a UART
       link_timeout: 0.02            # s, link reported lost after 20 IMU periods without a frame
+      max_command_age: 0.02         # s, wingbeat_cmd stamp older than 10 command periods: rejected
+      clock_drift_tolerance: 1.0e-3 # s/s, IMU stamp offset creep; 10x a +-100 ppm crystal pair
+      ack_timeout: 0.03             # s, arm/disarm ACK wait (blocks commands): < 50 ms watchdog
+      diagnostics_period: 1.0       # s, link health on /diagnostics (ARCHITECTURE.md 3: 1 Hz)
 
 robot_emulator:
   ros__parameters:

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import os
+from typing import Any, Mapping
 
-from flapping_flight.config import build, ConfigError, load_params, resolve, spec
+from flapping_flight.config import build, ConfigError, load_params, resolve
+from sim_node.link.bridge import BridgeLinkConfig
 from sim_node.link.emulator import EmulatorConfig
 from sim_node.link.firmware import FirmwareConfig
 from sim_node.link.protocol import CommandScale, LinkConfig
@@ -20,15 +22,6 @@ HARDWARE = 'hardware'
 SIM = 'sim'
 BRIDGE_NODE = 'hardware_bridge_node'
 EMULATOR_NODE = 'robot_emulator'
-
-
-@dataclass(frozen=True, slots=True)
-class BridgeLinkConfig:
-    """Bridge side of the link (params/hardware.yaml ``hardware_bridge_node.bridge``)."""
-
-    url: str = spec(doc='link URL of the robot (udp://, serial://)')
-    link_timeout: float = spec(unit='s', doc='link reported lost after this long without a '
-                               'frame', lo=1.0e-3, hi=10.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +62,19 @@ def _section(params: dict, source: str, key: str) -> dict:
     return params[key]
 
 
+def _override(params: dict, overrides: Mapping[str, Any] | None, source: str) -> dict:
+    """Return params with dotted ``section.key`` values replaced (command-line options)."""
+    if not overrides:
+        return params
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in params.items()}
+    for dotted, value in overrides.items():
+        section, _, key = dotted.partition('.')
+        if not key or not isinstance(out.get(section), dict) or key not in out[section]:
+            raise ConfigError(source, dotted, 'override of a key the file does not have')
+        out[section][key] = value
+    return out
+
+
 def _check_url(url: str, source: str, key: str, schemes: tuple[str, ...]) -> None:
     try:
         scheme = parse_url(url).scheme
@@ -79,10 +85,15 @@ def _check_url(url: str, source: str, key: str, schemes: tuple[str, ...]) -> Non
 
 
 def load_emulator_params(hardware: str | os.PathLike = HARDWARE,
-                         sim: str | os.PathLike = SIM) -> EmulatorParams:
-    """Return the emulator's settings; raise `ConfigError` naming the file and key."""
+                         sim: str | os.PathLike = SIM,
+                         overrides: Mapping[str, Any] | None = None) -> EmulatorParams:
+    """Return the emulator's settings; raise `ConfigError` naming the file and key.
+
+    `overrides` maps dotted keys (``'emulator.url'``, ``'firmware.watchdog_timeout'``) to
+    values that replace the file's before validation.
+    """
     source = str(resolve(hardware))
-    params = load_params(hardware, EMULATOR_NODE)
+    params = _override(load_params(hardware, EMULATOR_NODE), overrides, source)
     unknown = sorted(set(params) - {'link', 'firmware', 'emulator'})
     if unknown:
         raise ConfigError(source, unknown[0], 'unknown section for robot_emulator')
@@ -98,10 +109,14 @@ def load_emulator_params(hardware: str | os.PathLike = HARDWARE,
 
 
 def load_bridge_params(hardware: str | os.PathLike = HARDWARE,
-                       sim: str | os.PathLike = SIM) -> BridgeParams:
-    """Return the bridge link settings; raise `ConfigError` naming the file and key."""
+                       sim: str | os.PathLike = SIM,
+                       overrides: Mapping[str, Any] | None = None) -> BridgeParams:
+    """Return the bridge link settings; raise `ConfigError` naming the file and key.
+
+    `overrides` maps dotted keys (``'bridge.url'``) to values that replace the file's.
+    """
     source = str(resolve(hardware))
-    params = load_params(hardware, BRIDGE_NODE)
+    params = _override(load_params(hardware, BRIDGE_NODE), overrides, source)
     unknown = sorted(set(params) - {'link', 'bridge'})
     if unknown:
         raise ConfigError(source, unknown[0], 'unknown section for hardware_bridge_node')
