@@ -7,6 +7,12 @@ its IMU streams out at 1 kHz, and the motors stop when commands stop for the wat
 (params/hardware.yaml ``robot_emulator``; 50 ms) or on disarm. Runs until Ctrl-C, SIGTERM or
 ``--duration``. With ``--url pty://`` it opens a pseudo-terminal pair and prints the
 ``serial://`` URL to give the bridge (``-p bridge.url:=...``).
+
+With ``--mocap-topic NAME`` it also stands in for the lab's motion-capture system: a ROS node
+``mocap_emulator`` publishes the plant's mocap poses (geometry_msgs/PoseStamped, frame world,
+stamped at capture on the system clock, published at their arrival, 25 ms later by default) on
+NAME, which the graph remaps onto ``mocap/pose`` as it would a real driver's topic
+(``flapping-flight launch hardware --remap position_fusion_node:NAME:=mocap/pose``).
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 
 from flapping_flight.config import ConfigError
 
@@ -33,6 +40,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='stop after this many wall seconds (default: run until stopped)')
     parser.add_argument('--hardware', default='hardware', metavar='FILE',
                         help='link parameter file (default: params/hardware.yaml)')
+    parser.add_argument('--mocap-topic', metavar='NAME',
+                        help='also publish the mocap poses on this topic, as a mocap driver '
+                        'would (for example mocap_emulator/pose; default: no mocap)')
+
+
+class _MocapPublisher:
+    """The emulated mocap driver: a ROS node publishing PoseStamped on the system clock."""
+
+    def __init__(self, topic: str) -> None:
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        from flapping_flight.interfaces import MOCAP_POSE, qos_profile
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('mocap_emulator', context=self.context)
+        self.pub = self.node.create_publisher(MOCAP_POSE.msg_type, topic,
+                                              qos_profile(MOCAP_POSE.qos))
+        self.offset = 0.0           # system clock minus robot clock [s]
+
+    def publish(self, sample) -> None:
+        """Publish one robot-clock mocap sample, restamped on the system clock."""
+        from flapping_flight.datatypes import MocapSample
+        from flapping_flight.nodes import convert
+        self.pub.publish(convert.pose_msg(MocapSample(
+            sample.t_capture + self.offset, sample.t_arrival + self.offset, sample.position,
+            sample.quat)))
+
+    def close(self) -> None:
+        import rclpy
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,12 +104,21 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
+    mocap = _MocapPublisher(args.mocap_topic) if args.mocap_topic else None
     try:
         plant = Plant(load_plant_config(), seed=params.emulator.seed)
-        emulator = build_emulator(plant, params, transport=transport)
+
+        def to_mocap(sample) -> None:
+            # The robot clock reads t at wall (system) time anchor + t + (system - monotonic).
+            mocap.offset = emulator.anchor + time.time() - time.monotonic()
+            mocap.publish(sample)
+
+        emulator = build_emulator(plant, params, transport=transport,
+                                  mocap_sink=to_mocap if mocap is not None else None)
         peer = (f', bridge url {transport.peer_url}' if isinstance(transport, PtyTransport)
                 else '')
-        print(f'emulate-robot: robot on {transport.description}{peer}, seed '
+        where = f', mocap on {args.mocap_topic}' if mocap is not None else ''
+        print(f'emulate-robot: robot on {transport.description}{peer}{where}, seed '
               f'{params.emulator.seed}, watchdog {params.firmware.watchdog_timeout * 1e3:g} ms',
               flush=True)
         st = emulator.run(duration=args.duration, stop=stop)
@@ -78,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         transport.close()
+        if mocap is not None:
+            mocap.close()
     fw = emulator.firmware.counters
     print(f'emulate-robot: {st.plant_time:.3f} s simulated in {st.wall_time:.3f} s '
           f'(real-time factor {st.real_time_factor:.3f}, {st.slips} slips), '

@@ -16,6 +16,11 @@ so an echo goes back within the parse-and-encode time, not at the next tick. Whe
 falls behind the wall clock it catches up tick by tick; beyond ``max_lag`` it gives up the
 lost time instead (a *slip*, counted), so the robot clock stays continuous and monotonic.
 HEARTBEAT goes out every ``heartbeat_period`` and at once when the firmware state changes.
+
+Motion capture is not the robot's: a lab's mocap system sees the robot from outside. With a
+``mocap_sink`` the emulator stands in for that system too and hands each plant mocap sample
+(robot-clock stamps) to the sink when the robot clock reaches its arrival time; `anchor` maps
+the robot clock onto the wall clock for the sink's stamps.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import time
 from typing import Any, Callable, Protocol, TYPE_CHECKING
 
 from flapping_flight.config import spec
-from flapping_flight.datatypes import FloatArray, SensorBatch, TrueState
+from flapping_flight.datatypes import FloatArray, MocapSample, SensorBatch, TrueState
 import numpy as np
 from sim_node.link.firmware import Firmware
 from sim_node.link.protocol import (Encoder, imu_reports, ImuReport, N_CHANNELS, StreamParser,
@@ -115,13 +120,16 @@ class RobotEmulator:
         Monotonic wall clock [s].
     record_commands
         Keep every applied command as (plant t [s], command (4,)) in the stats (tests).
+    mocap_sink
+        Called with each plant mocap sample when the robot clock reaches its arrival time.
 
     """
 
     def __init__(self, plant: Plant, transport: Transport, firmware: Firmware,
                  encoder: Encoder, parser: StreamParser, config: EmulatorConfig,
                  heartbeat_period: float, clock: Callable[[], float] = time.monotonic,
-                 record_commands: bool = False) -> None:
+                 record_commands: bool = False,
+                 mocap_sink: Callable[[MocapSample], None] | None = None) -> None:
         self.plant = plant
         self.transport = transport
         self.firmware = firmware
@@ -133,8 +141,15 @@ class RobotEmulator:
         self.record_commands = record_commands
         self.stats = EmulatorStats()
         self.state: TrueState | None = None
+        self.mocap_sink = mocap_sink
         self._anchor = 0.0
         self._outbox: deque[ImuReport] = deque()
+        self._mocap: deque[MocapSample] = deque()
+
+    @property
+    def anchor(self) -> float:
+        """Return the clock reading at robot time 0 [s] (moves forward when time is given up)."""
+        return self._anchor
 
     def robot_time(self) -> float:
         """Return the robot clock [s] (see the module docstring)."""
@@ -166,6 +181,8 @@ class RobotEmulator:
             while self._outbox and self._outbox[0].time_usec <= now_us:
                 # Encoded when sent, so sequence numbers follow the wire order.
                 st.imu_frames += self._send_record(self._outbox.popleft())
+            while self._mocap and self._mocap[0].t_arrival <= now:
+                self.mocap_sink(self._mocap.popleft())
             if now >= next_beat or self.firmware.state != beat_state:
                 # A state change (arm, disarm, watchdog cut) is announced at once.
                 beat_state = self.firmware.state
@@ -179,6 +196,8 @@ class RobotEmulator:
             due = min(self.plant.t, next_beat)
             if self._outbox:
                 due = min(due, self._outbox[0].time_usec * 1e-6)
+            if self._mocap:
+                due = min(due, self._mocap[0].t_arrival)
             timeout = max(0.0, due - (self.clock() - self._anchor))
             readable, _, _ = select.select([fd], [], [], timeout)
             if readable:
@@ -204,6 +223,8 @@ class RobotEmulator:
         st.crashed = st.crashed or bool(result.state.crashed)
         st.ticks += 1
         self._outbox.extend(imu_reports(result.sensors))
+        if self.mocap_sink is not None:
+            self._mocap.extend(result.sensors.mocap)
 
     def _receive(self) -> None:
         data = self.transport.recv()
@@ -231,11 +252,12 @@ class RobotEmulator:
 
 def build_emulator(plant: Plant, params: EmulatorParams, transport: Transport | None = None,
                    clock: Callable[[], float] = time.monotonic,
-                   record_commands: bool = False) -> RobotEmulator:
+                   record_commands: bool = False,
+                   mocap_sink: Callable[[MocapSample], None] | None = None) -> RobotEmulator:
     """Return an emulator for `plant` from loaded params (opens ``emulator.url`` if needed)."""
     link = params.link
     return RobotEmulator(
         plant, transport if transport is not None else open_transport(params.emulator.url),
         Firmware(params.firmware, link), Encoder.for_robot(link, params.scale),
         StreamParser(params.scale), params.emulator, link.heartbeat_period, clock=clock,
-        record_commands=record_commands)
+        record_commands=record_commands, mocap_sink=mocap_sink)
