@@ -402,12 +402,12 @@ def evaluate_maneuvers(flight: Flight, triggers: Sequence[Trigger],
         else:
             ref = None if ctrl is None else ctrl.stack('ref_x', 'ref_y', 'ref_z')
             ref_yaw = None if ctrl is None else ctrl.get('ref_yaw')
-            if ref is None or ref_yaw is None:
+            t_end = min(trig.t0 + escape_cfg.settle_window, t_next)
+            i = -1 if ctrl is None else int(np.searchsorted(ctrl.t, t_end, side='left')) - 1
+            if ref is None or ref_yaw is None or i < 0:
                 notes.append(f'maneuver at t = {trig.t0:.3f} s: no setpoint and no controller '
                              'reference, so no target: skipped')
                 continue
-            t_end = min(trig.t0 + escape_cfg.settle_window, t_next)
-            i = int(np.searchsorted(ctrl.t, t_end, side='left')) - 1
             target, heading = ref[i], float(ref_yaw[i])
             target_source = 'controller reference'
         before = _state_before(flight, trig.t0)

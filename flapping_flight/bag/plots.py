@@ -24,6 +24,8 @@ import numpy as np
 
 DPI = 80
 TICKS = 5   # major ticks per axis at most: tick artists are most of matplotlib's drawing time
+#: A fixed title height spares matplotlib's per-axes title placement (a tick-label layout pass).
+RC = {'axes.titley': 1.0}
 
 
 def _lean(*axes: Any) -> None:
@@ -44,7 +46,8 @@ def _figure(width: float, height: float) -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
+    # zlib level 1: a tenth of the plotting time saved for files ~1.5x larger.
+    fig.savefig(path, dpi=DPI, pil_kwargs={'compress_level': 1})
     return path
 
 
@@ -54,9 +57,11 @@ def _thin(n: int, points: int) -> slice:
 
 def write_plots(analysis: Any, out_dir: Path) -> list[Path]:
     """Draw every plot the bag's data allows into `out_dir`; return the files written."""
+    import matplotlib
     makers: tuple[Callable[[Any, Path], Path | None], ...] = (
         plot_trajectory, plot_kinematics, plot_wings, plot_adaptation)
-    return [p for p in (make(analysis, Path(out_dir)) for make in makers) if p is not None]
+    with matplotlib.rc_context(RC):
+        return [p for p in (make(analysis, Path(out_dir)) for make in makers) if p is not None]
 
 
 def plot_trajectory(analysis: Any, out_dir: Path) -> Path | None:
