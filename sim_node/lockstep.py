@@ -130,6 +130,15 @@ class ClosedLoop:
             self._log(t, out)
         return out
 
+    def set_residual(self, values: Sequence[float] | None, t: float | None = None) -> None:
+        """Give the controller's next tick this residual, stamped t (default: now).
+
+        The path `residual_source` takes, for a caller that computes the residual between
+        ticks from the last estimate (the training environment): used by the next `step` only.
+        """
+        self._residual = None if values is None else Residual(
+            self.t if t is None else t, tuple(float(v) for v in values))
+
     def _log(self, t: float, out: StackOutput) -> None:
         log, s = self.log, self.state
         log.t.append(t)
