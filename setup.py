@@ -12,6 +12,9 @@ PACKAGE = 'flapping_flight'
 NODE_SCRIPTS = [
     'recorder_node = flapping_flight.nodes.recorder_node:main',
     'sim_node = sim_node.nodes.sim_node:main',
+    'marg_fusion_node = flapping_flight.nodes.marg_fusion_node:main',
+    'position_fusion_node = flapping_flight.nodes.position_fusion_node:main',
+    'controller_node = flapping_flight.nodes.controller_node:main',
     'hardware_bridge_node = sim_node.nodes.hardware_bridge_node:main',
 ]
 CLI_SCRIPTS = [

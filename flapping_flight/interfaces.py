@@ -72,6 +72,10 @@ DIAGNOSTICS = Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', RELIA
 ESCAPE_TRIGGER = Service('escape/trigger', 'std_srvs/srv/Trigger')
 TAKEOFF = Service('takeoff', 'std_srvs/srv/Trigger')
 LAND = Service('land', 'std_srvs/srv/Trigger')
+#: controller_node: fly the figure-8 from HOVER (back to HOVER at its end; `land` ends it early).
+TRACK = Service('track', 'std_srvs/srv/Trigger')
+#: controller_node: arm (true) / disarm (false) the policy residual input and the maneuver flag.
+MANEUVER = Service('maneuver', 'std_srvs/srv/SetBool')
 SIM_RESET = Service('sim/reset', 'std_srvs/srv/Trigger')
 #: Robot arming (hardware_bridge_node only; the simulated plant needs no arming).
 ARM = Service('arm', 'std_srvs/srv/Trigger')
@@ -82,7 +86,7 @@ WING_JOINTS = ('left_stroke', 'left_rotate', 'right_stroke', 'right_rotate')
 
 TOPICS = (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, IMU_FUSED, ODOM, SETPOINT, WINGBEAT_CMD,
           POLICY_RESIDUAL, CONTROLLER_STATE, GROUND_TRUTH, WING_STATE, DIAGNOSTICS)
-SERVICES = (ESCAPE_TRIGGER, TAKEOFF, LAND, SIM_RESET, ARM, DISARM)
+SERVICES = (ESCAPE_TRIGGER, TAKEOFF, LAND, TRACK, MANEUVER, SIM_RESET, ARM, DISARM)
 
 
 def qos_profile(name: str) -> Any:

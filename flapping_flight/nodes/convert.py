@@ -12,12 +12,21 @@ from __future__ import annotations
 import math
 from typing import Any, Sequence
 
+from flapping_flight.control.inputs import Estimate
 from flapping_flight.datatypes import (COMMAND_LABELS, ImuSample, MagSample, MocapSample,
                                        TrueState)
+from flapping_flight.geometry import euler_to_quat, quat_to_euler_floats
 from flapping_flight.interfaces import BODY_FRAME, WING_JOINTS, WORLD_FRAME
 import numpy as np
 
 STAMPED_LABELS = COMMAND_LABELS + ('stamp',)
+
+#: Health flags on the fused topics: imu/data ``orientation_covariance[0]`` and odom
+#: ``pose.covariance[0]`` (position) / ``pose.covariance[21]`` (attitude) hold -1 when unhealthy
+#: (the REP-145 "no estimate" marker); a healthy estimate carries its variance (>= 0) there.
+UNHEALTHY = -1.0
+POSITION_HEALTH_INDEX = 0
+ATTITUDE_HEALTH_INDEX = 21
 
 
 def to_stamp(t: float) -> Any:
@@ -52,6 +61,36 @@ def imu_sample(msg: Any) -> ImuSample:
     w, a = msg.angular_velocity, msg.linear_acceleration
     return ImuSample(t=from_stamp(msg.header.stamp), gyro=np.array([w.x, w.y, w.z]),
                      accel=np.array([a.x, a.y, a.z]))
+
+
+def fused_imu_msg(t: float, quat: Sequence[float], omega: Sequence[float],
+                  accel: Sequence[float], healthy: bool) -> Any:
+    """Return the imu/data sensor_msgs/Imu of one tick of the MARG fusion.
+
+    orientation: the fused attitude (w, x, y, z), body to world; ``orientation_covariance[0]``
+    is -1 when the filter is not healthy. angular_velocity: the bias-corrected rates [rad/s, B].
+    linear_acceleration: the tick's mean specific force [m/s^2, B] (NaN when the tick had none).
+    """
+    from sensor_msgs.msg import Imu
+    msg = Imu()
+    msg.header.stamp = to_stamp(t)
+    msg.header.frame_id = BODY_FRAME
+    o = msg.orientation
+    o.w, o.x, o.y, o.z = float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])
+    if not healthy:
+        msg.orientation_covariance[0] = UNHEALTHY
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (
+        float(omega[0]), float(omega[1]), float(omega[2]))
+    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (
+        float(accel[0]), float(accel[1]), float(accel[2]))
+    return msg
+
+
+def fused_imu_fields(msg: Any) -> tuple[float, np.ndarray, ImuSample, bool]:
+    """Return (t, quat (4,), tick ImuSample (rates, mean specific force), healthy) of imu/data."""
+    o = msg.orientation
+    return (from_stamp(msg.header.stamp), np.array([o.w, o.x, o.y, o.z]), imu_sample(msg),
+            bool(msg.orientation_covariance[0] != UNHEALTHY))
 
 
 def mag_msg(sample: MagSample) -> Any:
@@ -96,6 +135,26 @@ def _set_pose(pose: Any, position: Sequence[float], quat: Sequence[float]) -> No
         float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3]))
 
 
+def setpoint_msg(t: float, position: Sequence[float], yaw: float) -> Any:
+    """Return a setpoint geometry_msgs/PoseStamped (world position, heading as a yaw rotation)."""
+    from geometry_msgs.msg import PoseStamped
+    msg = PoseStamped()
+    msg.header.stamp = to_stamp(t)
+    msg.header.frame_id = WORLD_FRAME
+    _set_pose(msg.pose, position, euler_to_quat(0.0, 0.0, float(yaw)))
+    return msg
+
+
+def setpoint_fields(msg: Any) -> tuple[str, tuple[float, float, float], float]:
+    """Return (frame id, position [m], heading [rad]) of a setpoint PoseStamped.
+
+    The heading is the Z-Y-X yaw of the orientation (roll and pitch are ignored).
+    """
+    p, q = msg.pose.position, msg.pose.orientation
+    yaw = quat_to_euler_floats(q.w, q.x, q.y, q.z)[2]
+    return msg.header.frame_id, (p.x, p.y, p.z), yaw
+
+
 def odometry_msg(t: float, position: Sequence[float], quat: Sequence[float],
                  velocity: Sequence[float], omega: Sequence[float],
                  pose_covariance: np.ndarray | None = None,
@@ -130,6 +189,39 @@ def odometry_fields(msg: Any) -> tuple[float, np.ndarray, np.ndarray, np.ndarray
     return (from_stamp(msg.header.stamp), np.array([p.x, p.y, p.z]),
             np.array([q.w, q.x, q.y, q.z]), np.array([lin.x, lin.y, lin.z]),
             np.array([ang.x, ang.y, ang.z]))
+
+
+def estimate_msg(estimate: Estimate, covariance: np.ndarray | None = None) -> Any:
+    """Return the odom nav_msgs/Odometry of a fused `Estimate` stamped ``estimate.t``.
+
+    pose: fused position and attitude; twist.linear: world velocity; twist.angular: body rates.
+    `covariance` (6, 6) of (position, velocity) from the position filter fills the position
+    block of ``pose.covariance`` and the linear block of ``twist.covariance``. Health flags:
+    ``pose.covariance[0]`` = -1 when the position is unhealthy, ``pose.covariance[21]`` = -1
+    when the attitude is. `estimate_fields` reads back the same `Estimate`.
+    """
+    pose_cov = np.zeros((6, 6))
+    twist_cov = np.zeros((6, 6))
+    if covariance is not None:
+        cov = np.asarray(covariance, dtype=float)
+        pose_cov[:3, :3] = cov[:3, :3]
+        twist_cov[:3, :3] = cov[3:, 3:]
+    pose_cov = pose_cov.reshape(36)
+    if not estimate.position_healthy:
+        pose_cov[POSITION_HEALTH_INDEX] = UNHEALTHY
+    if not estimate.attitude_healthy:
+        pose_cov[ATTITUDE_HEALTH_INDEX] = UNHEALTHY
+    return odometry_msg(estimate.t, estimate.position, estimate.quat, estimate.velocity,
+                        estimate.omega, pose_cov, twist_cov)
+
+
+def estimate_fields(msg: Any) -> Estimate:
+    """Return the `Estimate` an odom message written by `estimate_msg` carries."""
+    t, position, quat, velocity, omega = odometry_fields(msg)
+    cov = msg.pose.covariance
+    return Estimate(t, position, velocity, quat, omega,
+                    bool(cov[POSITION_HEALTH_INDEX] != UNHEALTHY),
+                    bool(cov[ATTITUDE_HEALTH_INDEX] != UNHEALTHY))
 
 
 def ground_truth_msg(state: TrueState) -> Any:

@@ -1,0 +1,102 @@
+"""Parameters of the flight-stack nodes as processes: bad files, runtime updates.
+
+A node started with an invalid parameter file (out of range, failing the controller's cross-check,
+an unknown key, a wrong type) exits 2 with a message naming the file and the key; a runtime
+update is validated (rejected with the reason, or accepted and applied).
+"""
+
+from pathlib import Path
+import subprocess
+import time
+
+from nodes_graph import BIN, Probe, Processes
+import pytest
+
+pytestmark = pytest.mark.ros
+DOMAIN_FILES = 71
+DOMAIN_RUNTIME = 72
+START = 60.0  # s wall
+
+BAD_FILES = {
+    # node, file body, the key the message must name, what it must say
+    'marg_out_of_range': ('marg_fusion_node', 'marg:\n      tilt_gain: -1.0',
+                          'marg.tilt_gain', 'range'),
+    'position_out_of_range': ('position_fusion_node',
+                              'position_fusion:\n      mocap_position_std: 5.0',
+                              'position_fusion.mocap_position_std', 'range'),
+    'controller_cross_check': ('controller_node',
+                               'controller:\n      arc:\n        altitude:\n          k_eq: 0.1',
+                               'controller.arc.altitude.k_eq', '4 k_eq > k_1z'),
+    'controller_unknown_key': ('controller_node', 'node:\n      residual_wiat: 0.01',
+                               'node.residual_wiat', 'unknown parameter'),
+    'controller_wrong_type': ('controller_node', 'node:\n      telemetry_decimation: ten',
+                              'node.telemetry_decimation', 'invalid parameter'),
+}
+
+
+def test_an_invalid_parameter_file_exits_2_naming_the_file_and_key(tmp_path: Path):
+    procs = Processes(DOMAIN_FILES, tmp_path)
+    files = {}
+    for case, (node, body, _, _) in BAD_FILES.items():
+        path = tmp_path / f'{case}.yaml'
+        path.write_text(f'{node}:\n  ros__parameters:\n    {body}\n')
+        files[case] = path
+    started = {case: subprocess.Popen(
+        [str(BIN / node), '--ros-args', '--params-file', str(files[case])], env=procs.env,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for case, (node, *_rest) in BAD_FILES.items()}
+    try:
+        for case, proc in started.items():
+            out, _ = proc.communicate(timeout=START)
+            _, _, key, says = BAD_FILES[case]
+            assert proc.returncode == 2, (case, out)
+            assert str(files[case]) in out and key in out and says in out, (case, out)
+    finally:
+        for proc in started.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+
+
+def _set(probe: Probe, node: str, name: str, value) -> tuple[bool, str]:
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    client = probe.node.create_client(SetParameters, f'/{node}/set_parameters')
+    try:
+        assert client.wait_for_service(timeout_sec=START)
+        future = client.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        end = time.monotonic() + 10.0
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        result = future.result().results[0]
+        return result.successful, result.reason
+    finally:
+        probe.node.destroy_client(client)
+
+
+def test_runtime_updates_are_validated(tmp_path: Path):
+    procs = Processes(DOMAIN_RUNTIME, tmp_path)
+    probe = Probe(DOMAIN_RUNTIME)
+    try:
+        procs.start('controller_node')
+        procs.start('marg_fusion_node')
+        # Cross-check of the controller section: 4 k_eq > k_1z must hold.
+        ok, why = _set(probe, 'controller_node', 'controller.arc.altitude.k_1z', 10.0)
+        assert not ok and 'controller.arc.altitude.k_eq' in why and '4 k_eq > k_1z' in why
+        # The declared range of a shell setting.
+        ok, why = _set(probe, 'controller_node', 'node.telemetry_decimation', 0)
+        assert not ok
+        ok, why = _set(probe, 'marg_fusion_node', 'marg.tilt_gain', -1.0)
+        assert not ok
+        # Valid updates are applied: on the ground (IDLE) a new supervisor is built.
+        ok, why = _set(probe, 'controller_node', 'controller.arc.altitude.k_1z', 1.2)
+        assert ok, why
+        assert procs.wait_log('controller_node', 'supervisor rebuilt', 10.0)
+        ok, why = _set(probe, 'marg_fusion_node', 'marg.tilt_gain', 2.0)
+        assert ok, why
+        assert procs.wait_log('marg_fusion_node', 'filter restarted', 10.0)
+    finally:
+        codes = procs.close()
+        probe.close()
+    assert codes == {'controller_node': 0, 'marg_fusion_node': 0}, codes
