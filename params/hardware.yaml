@@ -18,7 +18,10 @@ hardware_bridge_node:
   ros__parameters:
     bridge:
       url: udp://127.0.0.1:14560    # robot link; serial:///dev/ttyUSB0?baud=2000000 on a UART
-      link_timeout: 0.02            # s, link reported lost after 20 IMU periods without a frame
+      # Loss: no frame for link_timeout. Under the robot's 50 ms watchdog, so the stack fails
+      # safe about when the robot cuts its motors; 2x the MARG imu_timeout, so a host stall of
+      # a few tens of ms (measured here: up to 35 ms on a loaded 2-core machine) is no loss.
+      link_timeout: 0.04            # s, 40 IMU periods
       max_command_age: 0.02         # s, wingbeat_cmd stamp older than 10 command periods: rejected
       clock_drift_tolerance: 1.0e-3 # s/s, IMU stamp offset creep; 10x a +-100 ppm crystal pair
       ack_timeout: 0.03             # s, arm/disarm ACK wait (blocks commands): < 50 ms watchdog
