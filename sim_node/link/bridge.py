@@ -42,6 +42,17 @@ Rules
   cuts them on its side.
 - The echo (ACTUATOR_CONTROL_TARGET) gives the round-trip time; half of it is the one-way
   latency estimate.
+
+Health (`LinkBridge.health`, published on /diagnostics): over the window since the last report
+``imu_rate_hz``, ``mag_rate_hz`` (samples delivered), ``rtt_mean_ms``, ``rtt_p99_ms``,
+``rtt_max_ms``, ``latency_ms`` (half the mean round trip), ``echoes_in_window`` and
+``stamp_lag_max_ms`` (the most a sample arrived after its stamp: delay above the smallest);
+now ``link``, ``robot_state`` (from its HEARTBEAT) and ``last_heard_age_ms``; cumulative
+``crc_errors``, ``bad_frames``, ``junk_bytes`` (parser), ``dropped_frames`` (gaps in the robot's
+sequence numbers), ``frames``, ``imu_samples``, ``imu_out_of_order``, ``imu_stamp_backsteps``,
+``imu_missing_samples``, ``foreign_frames``, ``link_losses`` and the commands forwarded and
+rejected by reason. Level ERROR while the link is lost; WARN while waiting for the robot,
+while it is in FAILSAFE, or when the window saw bad frames or rejected commands.
 """
 
 from __future__ import annotations

@@ -32,8 +32,16 @@ turns unhealthy after its ``imu_timeout``, and the controller's supervisor, afte
 ticks, cuts the motors (FAILSAFE, latched). Arming needs a live command stream (the controller
 publishing motors-off commands) and is the only way out of the robot's failsafe.
 
+Parameters: ``link.*`` (params/hardware.yaml ``/**`` section: MAVLink ids, heartbeat period)
+and ``bridge.*`` (``hardware_bridge_node.bridge``: url, link_timeout, max_command_age,
+clock_drift_tolerance, ack_timeout, diagnostics_period), declared with types, ranges and units
+and checked at runtime (a new url applies at the next start). The command scale on the wire is
+not a parameter: both ends derive it from params/sim.yaml ``sim.command``.
+
 The link is read by a thread of its own (the executor cannot wait on a socket), which
 publishes the IMU samples as they arrive; commands are sent from the subscription callback.
+The ``arm``/``disarm`` callbacks wait for the ACK up to ``bridge.ack_timeout``, holding the
+executor (commands queue meanwhile): arming happens on the ground, under motors-off commands.
 """
 
 from __future__ import annotations
