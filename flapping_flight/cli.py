@@ -13,6 +13,7 @@ import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
     'identify': ('sim_node.identify', 'identify the force map in simulation (torso held)'),
+    'fly': ('flapping_flight.fly', 'fly hover, figure8 or step in the ROS-free closed loop'),
     'play': ('flapping_flight.nodes.player', 'replay a bag with its recorded timing and /clock'),
     'bag-info': ('flapping_flight.bag.info', 'list the topics, counts and QoS of a bag'),
     'train': ('policy.train', 'train the escape-maneuver policy (DDPG) and ship its weights'),

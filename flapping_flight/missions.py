@@ -321,7 +321,7 @@ def run_mission(name: str, seed: int = 0, *, randomize: bool = True, sensor_nois
                 actuation_noise: bool | None = None, hover_duration: float | None = None,
                 plant_cfg=None, stack_cfg=None, mission_cfg: MissionConfig | None = None,
                 setup: Callable[[object], None] | None = None,
-                max_duration: float = 120.0) -> MissionResult:
+                max_duration: float = 120.0, tail: float = 0.5) -> MissionResult:
     """Fly mission `name` in the ROS-free closed loop and return its log and Table I.
 
     Parameters
@@ -340,6 +340,9 @@ def run_mission(name: str, seed: int = 0, *, randomize: bool = True, sensor_nois
         Called with the `ClosedLoop` before the first tick (e.g. to add mocap dropouts).
     max_duration
         Simulated-time bound of the run [s].
+    tail
+        Simulated time kept running after the script ends [s] (the robot at rest on the floor
+        with the motors off; not flight time, so not in the table).
 
     """
     from sim_node.lockstep import ClosedLoop
@@ -363,6 +366,8 @@ def run_mission(name: str, seed: int = 0, *, randomize: bool = True, sensor_nois
         events.extend((e.t, e.mode.name, e.reason) for e in sup.pop_events())
         if loop.plant.crashed:
             break
+    if mission.done and not loop.plant.crashed:
+        loop.run(tail)
     if mission.done is False and mission.failure is None:
         mission.failure = ('crashed: ' + loop.plant.crash_reason if loop.plant.crashed
                            else f'not finished after {max_duration} s')

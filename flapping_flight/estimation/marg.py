@@ -352,19 +352,23 @@ class MargFilter:
             self._push_mag(mag_samples[j])
             j += 1
         t_state = self._t_state
-        # Extrapolate to the tick with the held rate, but not across a silence of the IMU.
-        if t_state is not None and t > t_state and t - self._t_imu <= cfg.imu_timeout:
-            px, py, pz = self._gyro
-            self._integrate(px, py, pz, t - t_state)
-            self._t_state = t_state = t
         if t_state is not None:
             if not self._aligned:
                 self._try_align(t_state)
             else:
                 self._correct(t_state)
+        # The output is extrapolated to the tick with the held rate (not across a silence of
+        # the IMU), but the state stays at its newest sample: the next tick's first sample,
+        # stamped at this tick's end, is then integrated, not rejected as not advancing.
+        q_out = None
+        if t_state is not None and t > t_state and t - self._t_imu <= cfg.imu_timeout:
+            q_state = self._q
+            px, py, pz = self._gyro
+            self._integrate(px, py, pz, t - t_state)
+            q_out, self._q = self._q, q_state
         healthy = (self._aligned and self._t_imu is not None
                    and t - self._t_imu <= cfg.imu_timeout)
-        self._last = self._estimate(t if t_state is None else max(t, t_state), healthy)
+        self._last = self._estimate(t if t_state is None else max(t, t_state), healthy, q_out)
         return self._last
 
     def _start(self, ts: float) -> None:
@@ -512,12 +516,13 @@ class MargFilter:
                 b[1] = min(lim, max(-lim, b[1] - dby))
                 b[2] = min(lim, max(-lim, b[2] - dbz))
 
-    def _estimate(self, t: float, healthy: bool) -> AttitudeEstimate:
+    def _estimate(self, t: float, healthy: bool,
+                  quat: tuple[float, float, float, float] | None = None) -> AttitudeEstimate:
         b = self._b
         g = self._gyro
         fast = self._t_state is not None and self._t_state < self._fast_until
         return AttitudeEstimate(
-            t=t, quat=np.array(self._q),
+            t=t, quat=np.array(self._q if quat is None else quat),
             omega=np.array((g[0] - b[0], g[1] - b[1], g[2] - b[2])),
             gyro_bias=np.array(b), healthy=healthy, fast=fast)
 
