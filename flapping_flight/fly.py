@@ -167,4 +167,3 @@ def plot_flight(result: MissionResult, folder: Path) -> list[Path]:
     fig.savefig(out[2], dpi=100)
     plt.close(fig)
     return out
-
