@@ -42,7 +42,7 @@ TICK_S = 0.002           # s, publisher burst period (the 500 Hz lockstep tick)
 POOL = 64                # distinct payloads per topic
 WAIT_S = 60.0            # s, bound on any wait for a process
 FLIGHT_S = 20.0          # s of flight in the analysis benchmark's bag
-ANALYZE_RUNS = 3
+ANALYZE_RUNS = 5
 
 
 def graph_topics() -> list:
@@ -244,20 +244,21 @@ def measure_analysis() -> float:
                          f'{time.perf_counter() - t0:.1f} s\n')
         best = None
         for run in range(ANALYZE_RUNS + 1):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             analysis = analyze_bag(bag)
             t1 = time.perf_counter()
             write_outputs(analysis, Path(tmp) / f'out{run}')
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
             sys.stderr.write(f'  run {run}{" (cold)" if run == 0 else ""}: metrics '
-                             f'{t1 - t0:.3f} s, plots and report {t2 - t1:.3f} s\n')
+                             f'{t1 - t0:.3f} s, plots and report {t2 - t1:.3f} s (cpu '
+                             f'{c2 - c0:.3f} s)\n')
             if run and (best is None or t2 - t0 < best[0]):
-                best = (t2 - t0, t1 - t0)
+                best = (t2 - t0, t1 - t0, c2 - c0)
         flight = analysis.duration_s
         sys.stderr.write(f'  {flight:.1f} s of flight, '
                          f'{sum(r.count for r in analysis.topics)} messages: best '
-                         f'{best[0]:.3f} s ({flight / best[1]:.0f}x real time for the metrics '
-                         f'alone)\n')
+                         f'{best[0]:.3f} s wall, {best[2]:.3f} s cpu ({flight / best[2]:.1f}x '
+                         f'real time on cpu time; metrics alone {flight / best[1]:.0f}x)\n')
     return flight / best[0]
 
 

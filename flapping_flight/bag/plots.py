@@ -102,7 +102,7 @@ def plot_trajectory(analysis: Any, out_dir: Path) -> Path | None:
     ax2.set_aspect('equal', adjustable='datalim')
     ax2.grid(True, alpha=0.4)
     ax2.set_title('top down')
-    ax2.legend(loc='best', fontsize=8)
+    ax2.legend(loc='upper right', fontsize=8)
     _lean(ax3, ax2)
     fig.subplots_adjust(left=0.0, right=0.98, bottom=0.1, top=0.92, wspace=0.25)
     return _save(fig, out_dir / 'trajectory.png')
@@ -155,8 +155,11 @@ def plot_kinematics(analysis: Any, out_dir: Path) -> Path | None:
                                'heading [deg]')):
         ax.set_ylabel(name)
         ax.grid(True, alpha=0.4)
-    axes[0].set_title('body kinematics (true state; dashed: completion, dotted: settled)')
-    axes[0].legend(loc='best', fontsize=8)
+    names = ', '.join(w[3] for w in windows)
+    axes[0].set_title(f'body kinematics, {names} (true state; dashed: completion, dotted: '
+                      'settled)', fontsize=10)
+    if len(windows) > 1:
+        axes[0].legend(loc='upper right', fontsize=8)
     axes[-1].set_xlabel(xlabel)
     _lean(*axes)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.05, top=0.96, hspace=0.12)
@@ -199,10 +202,9 @@ def plot_wings(analysis: Any, out_dir: Path) -> Path | None:
             amp_ax.plot(t_amp[s], amp[s, col], style, lw=1.0, label=f'{what} {side}')
         ax.set_ylabel(f'{what} [deg]')
         ax.grid(True, alpha=0.4)
-        ax.legend(loc='upper right', fontsize=8)
     for m in analysis.maneuvers:
         amp_ax.axvline(m.trigger.t0, color='r', ls=':', lw=0.8)
-    zoom[0].set_title('wing angles (sim/wing_state)')
+    zoom[0].set_title('wing angles (sim/wing_state; solid: left, dashed: right)')
     zoom[1].set_xlabel(f'wingbeats since t = {start:.3f} s')
     amp_ax.set_title('half peak-to-peak per wingbeat')
     amp_ax.set_ylabel('amplitude [deg]')
@@ -237,7 +239,7 @@ def plot_adaptation(analysis: Any, out_dir: Path) -> Path | None:
             ax.axvline(m.trigger.t0, color='r', ls=':', lw=0.8)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.4)
-    axes[-1].legend(loc='best', fontsize=8, ncol=2)
+    axes[-1].legend(loc='upper left', fontsize=8, ncol=2)
     axes[0].set_title('adapted parameters (controller/state, flying samples)')
     axes[-1].set_xlabel('t [s] (controller time)')
     _lean(*axes)
