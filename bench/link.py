@@ -9,10 +9,12 @@ stack's 500 Hz controller does.
 ``link_rtt_p99_ms``: 99th percentile of the round trip from the bridge sending a command to the
 robot's echo of it arriving back at the bridge (SET_ACTUATOR_CONTROL_TARGET out,
 ACTUATOR_CONTROL_TARGET back; the firmware echoes at most every ``echo_period``, 100 Hz), over
-the measurement window. ``link_imu_rate_hz``: IMU samples per second that reached the
-stand-in controller's subscription (the graph side of the bridge) over the same window.
+the measurement window; the bridge's command age limit is raised to 1 s here so every command
+is forwarded, and the ages the commands arrive with are reported instead.
+``link_imu_rate_hz``: IMU samples per second that reached the stand-in controller's
+subscription (the graph side of the bridge) over the same window.
 Details (median round trip, the longest gap between delivered samples, link losses, rejected
-commands) go to stderr first. Targets: X < 2 ms, Y >= 990.
+commands, the bridge's CPU use) go to stderr first. Targets: X < 2 ms, Y >= 990.
 """
 
 import argparse
@@ -92,8 +94,19 @@ def main() -> None:
 
     from sim_node.nodes.hardware_bridge_node import HardwareBridgeNode
     rclpy.init()
+    # Every command is forwarded (age limit 1 s) so the round trip is the link's; the ages the
+    # commands arrive with are recorded and reported against the 20 ms default separately.
     bridge = HardwareBridgeNode(parameter_overrides=[
-        Parameter('bridge.url', value=f'udp://127.0.0.1:{PORT}')])
+        Parameter('bridge.url', value=f'udp://127.0.0.1:{PORT}'),
+        Parameter('bridge.max_command_age', value=1.0)])
+    ages: list[float] = []
+    command = bridge.core.command
+
+    def timed_command(cmd, stamp, mono_ns, ros_ns):
+        ages.append(ros_ns * 1e-9 - stamp)
+        return command(cmd, stamp, mono_ns, ros_ns)
+
+    bridge.core.command = timed_command
     executor = SingleThreadedExecutor()
     executor.add_node(bridge)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -108,9 +121,11 @@ def main() -> None:
         c0 = bridge.core.counters
         before = (c0.link_losses, c0.stale + c0.future + c0.reordered, c0.forwarded)
         bridge.core.rtt_history.clear()
-        t_start = time.monotonic()
+        n_ages = len(ages)
+        t_start, cpu_start = time.monotonic(), time.process_time()
         time.sleep(args.seconds)
-        t_stop = time.monotonic()
+        t_stop, cpu = time.monotonic(), time.process_time() - cpu_start
+        age = np.array(ages[n_ages:]) * 1e3
         rtt = np.array(bridge.core.rtt_history) * 1e3
         c = bridge.core.counters
         losses = c.link_losses - before[0]
@@ -131,13 +146,20 @@ def main() -> None:
     rate = len(window) / (t_stop - t_start)
     gaps = np.diff(window) * 1e3 if len(window) > 1 else np.zeros(1)
     load = os.getloadavg()[0]
+
+    def pct(a: np.ndarray, q: float) -> float:
+        return float(np.percentile(a, q)) if len(a) else math.nan
+
     sys.stderr.write(
         f'window {t_stop - t_start:.1f} s, load average {load:.2f}: {len(rtt)} echoes, '
-        f'rtt median {np.median(rtt):.3f} ms, p99 {np.percentile(rtt, 99):.3f} ms, '
-        f'max {rtt.max():.3f} ms; {len(window)} IMU samples delivered, longest gap '
-        f'{gaps.max():.1f} ms, gaps > 20 ms: {int(np.sum(gaps > 20.0))}; {forwarded} commands '
-        f'forwarded, {rejected} rejected; link losses {losses}\n')
-    print(f'link_rtt_p99_ms: {np.percentile(rtt, 99):.3f}')
+        f'rtt median {pct(rtt, 50):.3f} ms, p99 {pct(rtt, 99):.3f} ms, max {pct(rtt, 100):.3f} '
+        f'ms; {len(window)} IMU samples delivered, longest gap {gaps.max():.1f} ms, gaps > '
+        f'20 ms: {int(np.sum(gaps > 20.0))}; {forwarded} commands forwarded, {rejected} '
+        f'rejected; command age at the bridge (IMU stamp to arrival) median {pct(age, 50):.2f}'
+        f' ms, p99 {pct(age, 99):.2f} ms, {int(np.sum(age > 20.0))} of {len(age)} beyond the '
+        f'20 ms default; link losses {losses}; bridge CPU '
+        f'{cpu / (t_stop - t_start) * 100:.0f} % of a core\n')
+    print(f'link_rtt_p99_ms: {pct(rtt, 99):.3f}')
     print(f'link_imu_rate_hz: {rate:.1f}')
 
 
