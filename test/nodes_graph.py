@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 BIN = Path(sys.executable).parent
 STOP_TIMEOUT = 10.0  # s wall; SIGINT to SIGKILL
+CLIENT_SETTLE = 0.5  # s wall after a service appears, before the first request
 
 
 class Processes:
@@ -87,6 +88,7 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.lock = threading.Lock()
+        self._clients: dict[str, Any] = {}
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -111,20 +113,46 @@ class Probe:
 
     def call(self, service: Any, request: Any = None, timeout: float = 10.0) -> Any:
         """Call a Service of flapping_flight.interfaces; return the response (bounded wait)."""
-        client = self.node.create_client(service.srv_type, service.name)
-        try:
+        client = self._clients.get(service.name)
+        if client is None:
+            client = self.node.create_client(service.srv_type, service.name)
             if not client.wait_for_service(timeout_sec=timeout):
                 raise TimeoutError(f'service {service.name} not available in {timeout} s')
-            req = request if request is not None else service.srv_type.Request()
-            future = client.call_async(req)
-            end = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < end:
-                time.sleep(0.005)
-            if not future.done():
-                raise TimeoutError(f'service {service.name} did not answer in {timeout} s')
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+            # The server's response writer may match the new client's reader after the request
+            # path (a reply sent before is lost): give discovery a moment, keep the client.
+            time.sleep(CLIENT_SETTLE)
+            self._clients[service.name] = client
+        req = request if request is not None else service.srv_type.Request()
+        future = client.call_async(req)
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.005)
+        if not future.done():
+            raise TimeoutError(f'service {service.name} did not answer in {timeout} s')
+        return future.result()
+
+    def set_parameter(self, node: str, name: str, value: Any,
+                      timeout: float = 30.0) -> tuple[bool, str]:
+        """Set one parameter of a node through its set_parameters service: (successful, reason)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        service = f'/{node}/set_parameters'
+        client = self._clients.get(service)
+        if client is None:
+            client = self.node.create_client(SetParameters, service)
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f'service {service} not available in {timeout} s')
+            time.sleep(CLIENT_SETTLE)
+            self._clients[service] = client
+        future = client.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.005)
+        if not future.done():
+            raise TimeoutError(f'service {service} did not answer in {timeout} s')
+        result = future.result().results[0]
+        return result.successful, result.reason
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         """Wait until predicate() holds (checked under the lock); raise TimeoutError."""

@@ -259,9 +259,13 @@ def test_bad_commands_are_rejected_counted_and_change_nothing(flight: _Flight) -
 def test_controller_killed_sim_logs_the_loss_and_cuts_the_motors(flight: _Flight) -> None:
     log = flight.logs['sim_node']
     assert 'running on in real time with motors_off until commands return' in log, log
-    lost = [d for d in flight.diag if d[0] == 'sim_node' and 'commands lost' in d[1]]
-    assert lost and lost[-1][1] == 'commands lost: motors_off'
-    assert int(lost[-1][2]['timeouts']) == 1 and int(lost[-1][2]['lost_ticks']) > 0
+    # The sim's status after the loss: commands lost (or, once the fall has hit the floor hard
+    # enough, the crash, which its status reports first), one timeout, ticks run without commands.
+    after = [d for d in flight.diag if d[0] == 'sim_node' and int(d[2]['timeouts']) > 0]
+    assert after, [d[1] for d in flight.diag if d[0] == 'sim_node']
+    assert after[0][1] in ('commands lost: motors_off', ) or after[0][1].startswith('crashed')
+    assert all(int(d[2]['timeouts']) == 1 for d in after)
+    assert int(after[-1][2]['lost_ticks']) > 0
     # Motors off from about the kill: the robot falls 0.4 m and rests on the floor.
     ns = sorted(k for k in flight.gt if k > flight.t_kill * 1e9)
     z = np.array([flight.gt[k][0][2] for k in ns])

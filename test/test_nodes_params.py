@@ -7,7 +7,6 @@ update is validated (rejected with the reason, or accepted and applied).
 
 from pathlib import Path
 import subprocess
-import time
 
 from nodes_graph import BIN, Probe, Processes
 import pytest
@@ -58,23 +57,6 @@ def test_an_invalid_parameter_file_exits_2_naming_the_file_and_key(tmp_path: Pat
                 proc.wait(timeout=10)
 
 
-def _set(probe: Probe, node: str, name: str, value) -> tuple[bool, str]:
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    client = probe.node.create_client(SetParameters, f'/{node}/set_parameters')
-    try:
-        assert client.wait_for_service(timeout_sec=START)
-        future = client.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        end = time.monotonic() + 10.0
-        while not future.done() and time.monotonic() < end:
-            time.sleep(0.01)
-        result = future.result().results[0]
-        return result.successful, result.reason
-    finally:
-        probe.node.destroy_client(client)
-
-
 def test_runtime_updates_are_validated(tmp_path: Path):
     procs = Processes(DOMAIN_RUNTIME, tmp_path)
     probe = Probe(DOMAIN_RUNTIME)
@@ -82,18 +64,18 @@ def test_runtime_updates_are_validated(tmp_path: Path):
         procs.start('controller_node')
         procs.start('marg_fusion_node')
         # Cross-check of the controller section: 4 k_eq > k_1z must hold.
-        ok, why = _set(probe, 'controller_node', 'controller.arc.altitude.k_1z', 10.0)
+        ok, why = probe.set_parameter('controller_node', 'controller.arc.altitude.k_1z', 10.0)
         assert not ok and 'controller.arc.altitude.k_eq' in why and '4 k_eq > k_1z' in why
         # The declared range of a shell setting.
-        ok, why = _set(probe, 'controller_node', 'node.telemetry_decimation', 0)
+        ok, why = probe.set_parameter('controller_node', 'node.telemetry_decimation', 0)
         assert not ok
-        ok, why = _set(probe, 'marg_fusion_node', 'marg.tilt_gain', -1.0)
+        ok, why = probe.set_parameter('marg_fusion_node', 'marg.tilt_gain', -1.0)
         assert not ok
         # Valid updates are applied: on the ground (IDLE) a new supervisor is built.
-        ok, why = _set(probe, 'controller_node', 'controller.arc.altitude.k_1z', 1.2)
+        ok, why = probe.set_parameter('controller_node', 'controller.arc.altitude.k_1z', 1.2)
         assert ok, why
         assert procs.wait_log('controller_node', 'supervisor rebuilt', 10.0)
-        ok, why = _set(probe, 'marg_fusion_node', 'marg.tilt_gain', 2.0)
+        ok, why = probe.set_parameter('marg_fusion_node', 'marg.tilt_gain', 2.0)
         assert ok, why
         assert procs.wait_log('marg_fusion_node', 'filter restarted', 10.0)
     finally:

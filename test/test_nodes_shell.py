@@ -134,7 +134,7 @@ def test_residual_inbox_follows_the_arming_window_and_the_staleness_limit():
     ages = itertools.count(14)
     while not inbox.lost(t(k := next(ages))):
         assert inbox.waiting(t(k)) and inbox.pick(t(k)).values[0] == 3.0
-    assert (k - 1 - 12) * PERIOD > max_age - 1e-12
+    assert (k - 1 - 12) * PERIOD > max_age - 1e-12 and not inbox.waiting(t(k))
     assert inbox.counters['ignored'] == 2 and inbox.counters['missing'] >= 1
     inbox.disarm()
     assert inbox.pick(t(20)) is None and not inbox.waiting(t(20))

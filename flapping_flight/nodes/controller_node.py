@@ -30,11 +30,14 @@ records the last tick time t_a. From then on the tick at t uses the newest resid
 [t_a, t - period] (`ResidualInbox`): the residual the policy computed from the previous tick's
 estimate, the first one from the estimate at t_a (the policy knows t_a from the reply), as
 `sim_node.lockstep.ClosedLoop` and the training environment schedule it (the ARC drops one
-older than ``controller.arc.residual.max_age``). When that residual has not arrived, the node waits up to
-``node.residual_wait`` wall seconds for it (lockstep; 0 never waits), then goes on without it
-and counts the timeout. The maneuver ends (disarmed, logged) on ``data: false``, when the
-supervisor ends it (land, takeoff, blind landing), or when no residual has come for longer than
-``max_age`` (the policy died). Residuals received while disarmed are ignored.
+older than ``controller.arc.residual.max_age``). When that residual has not arrived, the node
+waits up to ``node.residual_wait`` wall seconds for it (lockstep; 0 never waits), then goes on
+without it and counts the timeout. The maneuver ends (disarmed, logged) on ``data: false``,
+when the supervisor ends it (land, takeoff, blind landing), or when no residual has come for
+longer than ``max_age`` (the policy died; no wait then). Residuals received while disarmed are
+ignored. An explicit arming, rather than "a residual stream is active", makes the first
+residual of a maneuver as certain as the others (the controller knows to wait for it) and
+costs no timeout when the policy stops.
 
 Parameters: ``controller.*`` (stack.yaml ``controller_node.controller``, cross-checked as
 `flapping_flight.control.params.validate` does; ``controller.arc.gravity`` defaults to sim.yaml
@@ -277,8 +280,11 @@ class ControllerNode(Node):
         ok, message = result
         response.success = bool(ok)
         response.message = message if self.t is None else f'{message} (t={self.t:.9f} s)'
-        (self.get_logger().info if ok else self.get_logger().warn)(
-            f'request: {response.message}')
+        # One call site per severity: rclpy refuses a severity change at one site.
+        if ok:
+            self.get_logger().info(f'request: {response.message}')
+        else:
+            self.get_logger().warn(f'request refused: {response.message}')
         self._after_request()
         return response
 

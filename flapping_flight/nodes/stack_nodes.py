@@ -313,10 +313,10 @@ class ResidualInbox:
         return seconds_ns(t) - self.period_ns
 
     def waiting(self, t: float) -> bool:
-        """Return True when armed and the residual the tick at t wants has not arrived."""
+        """Return True when armed, the residual the tick at t wants is missing, and not `lost`."""
         want = self.wanted_ns(t)
         return (self.t_armed_ns is not None and want >= self.t_armed_ns
-                and want not in self._store)
+                and want not in self._store and not self.lost(t))
 
     def pick(self, t: float) -> Residual | None:
         """Return the residual for the tick ending at t [s] (None when disarmed or none)."""
