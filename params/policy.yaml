@@ -77,6 +77,29 @@ policy_node:
         vehicles: 64                  # randomized vehicles in the training pool
         snapshots: 4                  # converged-hover states kept per vehicle ...
         snapshot_spacing: 0.25        # s ... this far apart in the same hover
+    # policy_node's own settings (policy/nodes/policy_node.py); `policy` above is the spec and
+    # task it shares with the training environment.
+    weights: ''                       # run id in policy/weights/ or a folder path; '' = newest run
+    # Weights trained on other parameter files (params hash): true loads them with a warning
+    # (the observation/action spec must still match, always); false refuses them.
+    allow_params_change: true
+    node:
+      schema_version: 1
+      diagnostics_period: 1.0         # s sim; /diagnostics at 1 Hz (ARCHITECTURE.md section 3)
+      # Safety abort while armed: estimated tilt beyond this (90 deg: upside down, the upright
+      # reward's min(0, R33) edge; the escape tilts on purpose, the controller's 40 deg limit is
+      # suspended in a maneuver)
+      max_tilt: 1.5707963267948966    # rad
+      # After completion or the episode timeout the residual is dropped (zeros) and the maneuver
+      # is released once the estimated tilt is within policy.hover.tilt_tolerance (so the
+      # controller's tilt limit cannot cut a still-tilted robot), at the latest after this:
+      release_timeout: 1.0            # s sim
+      # After arming, controller/state must show the reference at p_T (the jump) within this
+      setpoint_timeout: 0.02          # s sim (10 ticks)
+      # controller/state older than this against the odom stamp: mode unknown (no hover; abort)
+      state_timeout: 0.02             # s sim (10 ticks of best-effort telemetry)
+      odom_buffer: 50                 # odom messages kept for the arming reply (0.1 s)
+      service_timeout: 2.0            # s wall; no maneuver reply by then: disarm and report
 
 policy_training:
   ros__parameters:
