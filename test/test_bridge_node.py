@@ -15,22 +15,22 @@ most one tick after the last command the firmware accepted, the bridge reports t
 command reaches the robot; when the link returns the robot is in FAILSAFE and re-arming
 restores the motors. Fuzzed datagrams and corrupted frames are all counted (every fuzzed byte
 as junk, each corrupted frame as a CRC error) and never delivered, and no real frame is lost.
-Malformed, stale and future commands are rejected by reason.
+Malformed, stale and future commands are rejected by reason. A bad url, an out-of-range
+parameter or use_sim_time true ends the executable with status 2 and a message naming the key.
 """
 
 import dataclasses
 import math
 import multiprocessing
 import os
-import queue
-import select
-import socket
+import re
 import subprocess
 import sys
 import threading
 import time
 from types import SimpleNamespace
 
+from bridge_flight import Proxy
 from flapping_flight.config import load_params
 from flapping_flight.datatypes import ImuSample, MagSample, SensorBatch, TrueState
 from flapping_flight.interfaces import (ARM, BODY_FRAME, DIAGNOSTICS, DISARM, IMU_RAW,
@@ -112,49 +112,6 @@ def _robot(transport, stop, results) -> None:
     results.put({'applied': [(t, float(c[0])) for t, c in st.commands_applied],
                  'accepted_us': accepted, 'slips': st.slips,
                  'counters': dataclasses.asdict(emu.firmware.counters)})
-
-
-class Proxy:
-    """UDP between the bridge (front) and the robot (back): forwards, cuts, injects."""
-
-    def __init__(self, robot_port: int) -> None:
-        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.front.bind(('127.0.0.1', 0))
-        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.back.connect(('127.0.0.1', robot_port))
-        self.port = self.front.getsockname()[1]
-        self.bridge: tuple[str, int] | None = None
-        self.cut = threading.Event()
-        self.inject: queue.Queue[bytes] = queue.Queue()
-        self.down_while_cut = 0          # bridge datagrams that the cut swallowed
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            readable, _, _ = select.select([self.front, self.back], [], [], 0.005)
-            for sock in readable:
-                try:
-                    data, addr = sock.recvfrom(65536)
-                except OSError:
-                    continue
-                if sock is self.front:
-                    self.bridge = addr
-                    if self.cut.is_set():
-                        self.down_while_cut += 1
-                    else:
-                        self.back.send(data)
-                elif not self.cut.is_set() and self.bridge is not None:
-                    self.front.sendto(data, self.bridge)
-            while self.bridge is not None and not self.inject.empty():
-                self.front.sendto(self.inject.get(), self.bridge)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.front.close()
-        self.back.close()
 
 
 class Graph:
@@ -447,3 +404,19 @@ def test_link_cut_stops_the_motors_reports_the_loss_and_rearming_recovers(rig):
         'the motors were not running at the cut'
     t_off = next(t for t, u in applied if t > last and u == 0.0)   # motors off: all zeros
     assert WATCHDOG < t_off - last <= WATCHDOG + TICK + 1e-6, (t_off, last)
+
+
+@pytest.mark.parametrize('args, why', [
+    (['-p', 'bridge.url:=tcp://robot:1'], "bridge.url: link url 'tcp://robot:1': unknown scheme"),
+    (['-p', 'bridge.url:=udpin://0.0.0.0:1'], 'bridge.url: .*expected a udp:// or serial://'),
+    (['-p', 'bridge.url:=serial:///dev/ttyNONE'], 'bridge.url: .*cannot open serial:///dev/tty'),
+    (['-p', 'bridge.link_timeout:=-1.0'], "'bridge.link_timeout'.*out of range"),
+    (['-p', 'use_sim_time:=true'], 'use_sim_time must be false'),
+])
+def test_bad_parameters_exit_2_naming_the_key(args, why):
+    exe = os.path.join(os.path.dirname(sys.executable), 'hardware_bridge_node')
+    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN_ID)
+    out = subprocess.run([exe, '--ros-args', *args], capture_output=True, text=True,
+                         timeout=TIMEOUT, env=env)
+    assert out.returncode == 2
+    assert re.search(why, out.stderr), out.stderr

@@ -51,7 +51,7 @@ import threading
 import time
 from typing import Any
 
-from flapping_flight.config import load_params
+from flapping_flight.config import ConfigError, load_params
 from flapping_flight.interfaces import (ARM, DIAGNOSTICS, DISARM, IMU_RAW, MAG, qos_profile,
                                         WINGBEAT_CMD)
 from flapping_flight.nodes import convert
@@ -88,7 +88,11 @@ class HardwareBridgeNode(Node):
         if self.get_parameter('use_sim_time').value:
             raise ParameterFileError(f'{BRIDGE_NODE}: use_sim_time must be false: the robot '
                                      'runs on wall time and nothing publishes /clock')
-        params = load_params(HARDWARE, node=BRIDGE_NODE)
+        try:
+            params = load_params(HARDWARE, node=BRIDGE_NODE)
+            scale = load_command_scale()
+        except (ConfigError, FileNotFoundError) as exc:
+            raise ParameterFileError(f'{BRIDGE_NODE}: {exc}') from exc
         self._link = ConfigParameters(self, 'link', LinkConfig, params['link'])
         self._bridge = ConfigParameters(self, 'bridge', BridgeLinkConfig, params['bridge'],
                                         on_change=self._on_bridge_change)
@@ -100,7 +104,7 @@ class HardwareBridgeNode(Node):
         except (LinkUrlError, OSError) as exc:
             raise ParameterFileError(f'{BRIDGE_NODE}: parameter bridge.url: {exc}') from exc
         self._owns_transport = transport is None
-        self.core = LinkBridge(cfg, self._link.value, load_command_scale())
+        self.core = LinkBridge(cfg, self._link.value, scale)
         self._lock = threading.Lock()
         self._ack_event = threading.Event()
         self._ack: CommandAck | None = None
@@ -126,9 +130,13 @@ class HardwareBridgeNode(Node):
 
     def _on_bridge_change(self, cfg: BridgeLinkConfig) -> None:
         with self._lock:
-            if cfg.url != self.core.config.url:
-                self.get_logger().warn('bridge.url changes take effect at the next start')
+            old = self.core.config
             self.core.configure(cfg)
+        if cfg.url != old.url:
+            self.get_logger().warn('bridge.url changes take effect at the next start')
+        if cfg.diagnostics_period != old.diagnostics_period:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(cfg.diagnostics_period, self._diagnostics)
 
     # ------------------------------------------------------------------------- link side
     def _link_loop(self) -> None:

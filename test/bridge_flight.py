@@ -1,0 +1,318 @@
+"""Harness of the flights through hardware_bridge_node and the robot emulator (real processes).
+
+`fly` starts ``flapping-flight emulate-robot`` (the MuJoCo plant in real time behind the
+MAVLink link, and the lab's mocap system publishing on ``mocap_emulator/pose``) and
+``flapping-flight launch hardware`` (hardware_bridge_node, marg_fusion_node,
+position_fusion_node, controller_node on wall time, with the mocap topic remapped onto
+``mocap/pose`` as for a real driver) over loopback UDP (through a `Proxy` that can cut the
+link) or a serial pseudo-terminal pair; a `Monitor` node arms the robot, calls ``takeoff`` and
+watches the mocap poses (the truth on hardware), the /diagnostics of the bridge and the
+controller, and the controller's mode-change log lines. Used by test_bridge_hover*.py.
+"""
+
+import math
+import os
+from pathlib import Path
+import queue
+import re
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from flapping_flight.escape import load_escape_config
+from flapping_flight.interfaces import (ARM, DIAGNOSTICS, ESCAPE_TRIGGER, MOCAP_POSE,
+                                        qos_profile, TAKEOFF)
+from flapping_flight.stack import load_stack_config
+import numpy as np
+
+DOMAIN_ID = 55
+BIN = Path(sys.executable).parent
+MOCAP_TOPIC = 'mocap_emulator/pose'
+GRAPH_NODES = ('hardware_bridge_node', 'marg_fusion_node', 'position_fusion_node',
+               'controller_node')
+HOVER_S = 10.0
+HOVER_TOL = 0.05             # m, on the mocap altitude during the hover
+START_TIMEOUT = 60.0         # s, graph up, aligned and accepting takeoff
+CLIMB_TIMEOUT = 15.0         # s, takeoff to HOVER
+SEQ = load_stack_config().controller.reference.sequencer
+#: A supervisor mode change, as controller_node logs it (through the launcher's prefix).
+MODE_LINE = r'\[controller_node\].*mode (\w+) at t='
+
+
+class Proxy:
+    """UDP between the bridge (front) and the robot (back): forwards, cuts, injects."""
+
+    def __init__(self, robot_port: int) -> None:
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(('127.0.0.1', 0))
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.connect(('127.0.0.1', robot_port))
+        self.port = self.front.getsockname()[1]
+        self.bridge: tuple[str, int] | None = None
+        self.cut = threading.Event()
+        self.inject: queue.Queue[bytes] = queue.Queue()
+        self.down_while_cut = 0          # bridge datagrams that the cut swallowed
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            readable, _, _ = select.select([self.front, self.back], [], [], 0.005)
+            for sock in readable:
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except OSError:
+                    continue
+                if sock is self.front:
+                    self.bridge = addr
+                    if self.cut.is_set():
+                        self.down_while_cut += 1
+                    else:
+                        self.back.send(data)
+                elif not self.cut.is_set() and self.bridge is not None:
+                    self.front.sendto(data, self.bridge)
+            while self.bridge is not None and not self.inject.empty():
+                self.front.sendto(self.inject.get(), self.bridge)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.front.close()
+        self.back.close()
+
+
+class Process:
+    """A child process whose merged output is collected by a thread."""
+
+    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=env, start_new_session=True)
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=self._collect, daemon=True)
+        self._thread.start()
+
+    def _collect(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip('\n'))
+
+    def wait_for(self, pattern: str, timeout: float) -> re.Match:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for line in list(self.lines):
+                m = re.search(pattern, line)
+                if m:
+                    return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f'no {pattern!r} in the output:\n' + '\n'.join(self.lines[-40:]))
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            code = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            code = self.proc.wait(5.0)
+        self._thread.join(5.0)
+        return code
+
+    def text(self) -> str:
+        return '\n'.join(self.lines)
+
+
+class Monitor:
+    """The test's node: mocap truth, controller mode, bridge health, service calls."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
+        self.node = rclpy.create_node('hover_monitor', context=self.context)
+        self.lock = threading.Lock()
+        self.mocap: list[tuple[float, float]] = []        # (wall, z)
+        self.xy: list[tuple[float, float]] = []
+        self.modes: list[tuple[float, str]] = []          # (wall, mode) from /diagnostics
+        self.health: list[tuple[float, int, dict]] = []   # (wall, level, values)
+        self.node.create_subscription(MOCAP_POSE.msg_type, MOCAP_TOPIC, self._on_mocap,
+                                      qos_profile(MOCAP_POSE.qos))
+        self.node.create_subscription(DIAGNOSTICS.msg_type, DIAGNOSTICS.name, self._on_diag,
+                                      qos_profile(DIAGNOSTICS.qos))
+        self.clients = {s.name: self.node.create_client(s.srv_type, s.name)
+                        for s in (ARM, TAKEOFF, ESCAPE_TRIGGER)}
+        self.watched: list[Process] = []        # a wait fails as soon as one of them exits
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def _on_mocap(self, msg) -> None:
+        p = msg.pose.position
+        with self.lock:
+            self.mocap.append((time.time(), p.z))
+            self.xy.append((p.x, p.y))
+
+    def _on_diag(self, msg) -> None:
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            with self.lock:
+                if status.name == 'hardware_bridge_node':
+                    self.health.append((time.time(), status.level[0], values))
+                elif status.name == 'controller_node':
+                    self.modes.append((time.time(), values['mode']))
+
+    def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+        client = self.clients[service]
+        if not client.wait_for_service(timeout_sec=timeout):
+            return False, f'{service} not available'
+        future = client.call_async(client.srv_type.Request())
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        if not future.done():
+            return False, f'{service} did not answer'
+        return future.result().success, future.result().message
+
+    def retry(self, service: str, timeout: float) -> str:
+        end = time.monotonic() + timeout
+        answer = (False, 'never called')
+        while time.monotonic() < end:
+            answer = self.call(service)
+            if answer[0]:
+                return answer[1]
+            time.sleep(0.5)
+        raise AssertionError(f'{service} refused: {answer[1]}')
+
+    def wait(self, what, timeout: float, why: str) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if what():
+                    return
+            dead = [p for p in self.watched if p.proc.poll() is not None]
+            if dead:
+                raise AssertionError(f'waiting for {why}: {dead[0].proc.args[1]} exited '
+                                     f'with {dead[0].proc.returncode}')
+            time.sleep(0.02)
+        raise AssertionError(f'timed out: {why}')
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(2.0)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def fly(link: str, cut: bool, escape: bool = False) -> None:
+    """Arm, take off, hover 10 s; then optionally cut the link or trigger the escape."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID))
+    proxy = None
+    processes: list[Process] = []
+    monitor = Monitor()
+    try:
+        if link == 'udp':
+            port = _free_udp_port()
+            robot_url = f'udpin://127.0.0.1:{port}'
+        else:
+            robot_url = 'pty://'
+        emulator = Process([str(BIN / 'flapping-flight'), 'emulate-robot', '--url', robot_url,
+                            '--mocap-topic', MOCAP_TOPIC], env)
+        processes.append(emulator)
+        if link == 'udp':
+            proxy = Proxy(port)
+            bridge_url = f'udp://127.0.0.1:{proxy.port}'
+        else:
+            bridge_url = emulator.wait_for(r'bridge url (serial://\S+?),', 30.0).group(1)
+        launcher = Process([str(BIN / 'flapping-flight'), 'launch', 'hardware',
+                            '--domain-id', str(DOMAIN_ID), '--only', *GRAPH_NODES,
+                            *(['policy_node'] if escape else []),
+                            '--set', f'hardware_bridge_node.bridge.url={bridge_url}',
+                            '--remap', f'position_fusion_node:{MOCAP_TOPIC}:=mocap/pose'], env)
+        processes.append(launcher)
+        monitor.watched = list(processes)
+        monitor.wait(lambda: monitor.modes and monitor.mocap, START_TIMEOUT,
+                     'controller diagnostics and mocap flowing')
+        monitor.retry(ARM.name, START_TIMEOUT)
+        monitor.retry(TAKEOFF.name, START_TIMEOUT)
+        launcher.wait_for(MODE_LINE.replace(r'(\w+)', 'HOVER'), CLIMB_TIMEOUT)
+        first = len(launcher.lines)
+        start = time.time()
+        time.sleep(HOVER_S)
+        end = time.time()
+        changes = [m.group(1) for line in launcher.lines[first:]
+                   if (m := re.search(MODE_LINE, line))]
+        with monitor.lock:
+            z = np.array([v for t, v in monitor.mocap if start <= t <= end])
+            modes = {m for t, m in monitor.modes if start <= t <= end}
+        assert not changes and modes == {'HOVER'}, (changes, modes)
+        assert len(z) > 100 * HOVER_S                             # 200 Hz mocap
+        assert np.all(np.abs(z - SEQ.hover_altitude) < HOVER_TOL), (z.min(), z.max())
+        if escape:
+            # From hover the policy flies the escape and the controller hovers at its target:
+            # accepted, a move beyond the completion distance, no floor contact, HOVER again.
+            cfg = load_escape_config()
+            with monitor.lock:
+                x0, y0 = monitor.xy[-1]
+            ok, message = monitor.call(ESCAPE_TRIGGER.name)
+            assert ok, message
+            t0 = time.time()
+            time.sleep(cfg.settle_window)
+            with monitor.lock:
+                moved = max(math.hypot(x - x0, y - y0) for x, y in monitor.xy[-int(
+                    200 * cfg.settle_window):])
+                low = min(v for t, v in monitor.mocap if t >= t0)
+            assert moved > cfg.completion_distance
+            assert low > cfg.ground_contact_height
+            assert monitor.modes[-1][1] == 'HOVER'
+        if cut:
+            proxy.cut.set()
+            cut_at = time.time()
+            monitor.wait(lambda: any(t > cut_at and lv == 2 and v['link'] == 'lost'
+                                     for t, lv, v in monitor.health), 5.0,
+                         'the bridge reporting the loss')
+            launcher.wait_for(MODE_LINE.replace(r'(\w+)', 'FAILSAFE'), 5.0)
+            monitor.wait(lambda: monitor.mocap[-1][1] < SEQ.hover_altitude / 2, 5.0,
+                         'the robot falling (motors off)')
+            assert launcher.proc.poll() is None and emulator.proc.poll() is None
+        assert launcher.stop() == 0, launcher.text()[-3000:]
+        assert emulator.stop() == 0
+        summary = emulator.wait_for(r'(\d+) watchdog cuts', 5.0)
+        if cut:
+            assert int(summary.group(1)) >= 1
+            assert 'link lost' in launcher.text()
+    finally:
+        for proc in processes:
+            if proc.proc.poll() is None:
+                proc.stop(signal.SIGTERM, timeout=10.0)
+            sys.stderr.write('\n'.join(proc.lines[-60:]) + '\n')   # shown when a test fails
+        if proxy is not None:
+            proxy.close()
+        monitor.close()
+
+
+def installed(executable: str) -> bool:
+    """Return whether a console script of the project is installed."""
+    return (BIN / executable).exists() or shutil.which(executable) is not None
