@@ -8,7 +8,8 @@ and the command within the scale's quantum; the link is lost exactly after ``lin
 silence, missing (NaN) samples continue the stream on the robot's spacing while it is lost, and
 it is back at the next good frame; a restarted robot clock restarts the map; fuzzed
 bytes never raise, never deliver a sample, never raise the link, and are all counted; the
-health window gives the IMU rate and round-trip percentiles of known traffic.
+health window gives the IMU rate and round-trip percentiles of known traffic. Toward the robot,
+fuzz and bit-flipped command and arm frames never reach the firmware: the motors never run.
 """
 
 import math
@@ -19,8 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink
 import pytest
 from sim_node.link import protocol as p
 from sim_node.link.bridge import ClockMap, LinkBridge, LinkState
-from sim_node.link.firmware import FirmwareState
-from sim_node.link.params import load_bridge_params
+from sim_node.link.firmware import Firmware, FirmwareState
+from sim_node.link.params import load_bridge_params, load_emulator_params
 
 PARAMS = load_bridge_params()
 CFG = PARAMS.bridge
@@ -216,3 +217,31 @@ def test_health_window_rates_round_trips_and_levels():
     bridge.receive(b'\xfd' + bytes(40), 3 * 10**9, EPOCH_NS)
     level, message, _ = bridge.health(4 * 10**9)
     assert level == 1 and message.startswith('1 bad frames')
+
+
+def test_fuzz_toward_the_robot_never_moves_its_motors():
+    emu = load_emulator_params()
+    fw = Firmware(emu.firmware, emu.link)
+    parser = p.StreamParser(emu.scale)
+    bridge_enc = p.Encoder.for_bridge(emu.link, emu.scale)
+    rng = np.random.default_rng(13)
+    corrupted = 0
+    now_us = 0
+    for i in range(600):
+        now_us += 1000
+        if i % 3 == 0:       # a real command or arm request with one bit flipped
+            rec = p.ActuatorCommand(now_us, HOVER) if i % 2 else p.ArmCommand(True)
+            frame = bytearray(bridge_enc.encode(rec))
+            frame[p.HEADER_LEN + int(rng.integers(0, frame[1]))] ^= 1 << int(rng.integers(8))
+            data = bytes(frame)
+            corrupted += 1
+        else:
+            data = bytes([p.STX]) + rng.integers(0, 256, int(rng.integers(1, 300)),
+                                                 dtype=np.uint8).tobytes()
+        for packet in parser.feed(data):
+            fw.handle(packet, now_us)
+        assert not np.any(fw.output(now_us))
+    st = parser.stats
+    assert st.frames == 0 and st.crc_errors >= corrupted and st.bad_frames >= 600
+    assert fw.counters.commands == fw.counters.arms == 0
+    assert fw.state == FirmwareState.DISARMED
