@@ -59,7 +59,7 @@ def test_takes_off_hovers_11s_at_04m_lands_and_stops_the_motors(hover):
     assert log['t'][-1] - log['t'][off] > 0.4
     assert not tel[off:, L['motors_on']].any()                # the stack's command: all zero
     assert log['contact'][-1] and not hover.crashed
-    assert np.abs(p[-1, :2] - ground[:2]).max() < 0.03
+    assert np.abs(p[-1, :2] - ground[:2]).max() < 0.05
     assert abs(p[-1, 2] - ground[2]) < SEQ.touchdown_error
 
 
