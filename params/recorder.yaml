@@ -50,3 +50,4 @@ player:
       clock_rate: 500.0             # Hz (wall); one tick of the 500 Hz controller per /clock
       qos_depth: 10                 # messages, keep-last depth of each publisher (rosbag2's)
       start_delay: 0.5              # s (wall) after creating publishers, for DDS discovery
+      subscriber_wait: 5.0          # s (wall), then until every publisher has a subscriber

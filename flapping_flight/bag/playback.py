@@ -33,6 +33,9 @@ class PlayerConfig:
     qos_depth: int = spec(unit='messages', lo=1, doc='keep-last depth of each publisher')
     start_delay: float = spec(unit='s', lo=0.0,
                               doc='wall wait after creating publishers, for discovery')
+    subscriber_wait: float = spec(unit='s', lo=0.0,
+                                  doc='then wait up to this long for every publisher to have a '
+                                      'subscriber (a loaded machine discovers slowly)')
 
 
 @dataclass(frozen=True, slots=True)

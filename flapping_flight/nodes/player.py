@@ -98,6 +98,10 @@ def play(reader: BagReader, config: PlayerConfig, topics: list[str] | None,
         clock_pub = node.create_publisher(Clock, CLOCK_TOPIC.name, qos_profile(CLOCK_TOPIC.qos))
         clock_msg = Clock()
     time.sleep(config.start_delay)
+    deadline = time.monotonic() + config.subscriber_wait
+    while (time.monotonic() < deadline
+           and any(pub.get_subscription_count() == 0 for pub in publishers.values())):
+        time.sleep(0.02)
     clock = PlaybackClock(reader.start_ns, config.start_offset, config.rate, time.monotonic())
     clock_period = 1.0 / config.clock_rate
     next_clock = clock.wall_start_s
