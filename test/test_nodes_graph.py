@@ -46,6 +46,8 @@ T_TAKEOFF = 1.0    # s sim: takeoff request after the MARG has aligned on the gr
 SETPOINT_DX = 0.03     # m: hover point moved along x
 MANEUVER_TIME = 0.3    # s sim with the residual input armed
 HOLD_AFTER = 0.5       # s sim of hover after the bad commands
+COMMAND_TIMEOUT = 4.0  # s wall: sim_node's wait for a command before its loss policy
+START_DELAY = 3.0      # s wall: sim_node's wait after the controller appears (discovery)
 STAMP = re.compile(r'\(t=([0-9.]+) s\)')
 
 
@@ -127,10 +129,16 @@ def flight(tmp_path_factory) -> _Flight:
     probe.subscribe(DIAGNOSTICS, on_diag)
     try:
         for name in STACK_NODES:
-            procs.start(name, '-p', 'use_sim_time:=true')
+            # A generous residual wait: this probe, sharing the loaded machine, is the policy.
+            extra = ('-p', 'node.residual_wait:=1.0') if name == 'controller_node' else ()
+            procs.start(name, '-p', 'use_sim_time:=true', *extra)
         probe.wait_for(lambda: all(node.count_publishers(t.name) for t in (
             IMU_FUSED, ODOM, WINGBEAT_CMD)), START, 'flight-stack nodes up')
-        procs.start('sim_node')
+        # The loss policy needs the timeout; 4 s rides out a stall of this loaded machine. The
+        # plant starts START_DELAY after it sees the controller: its sensor writers must have
+        # matched the fusion nodes' readers by then, or the first ticks are lost.
+        procs.start('sim_node', '-p', f'node.command_timeout:={COMMAND_TIMEOUT}', '-p',
+                    f'node.start_delay:={START_DELAY}')
         probe.wait_for(lambda: rec.now() >= T_TAKEOFF, START + FLIGHT, 'plant running')
         reply = probe.call(TAKEOFF)
         assert reply.success, reply.message
@@ -218,12 +226,22 @@ def _replay(rec: _Flight) -> ClosedLoop:
 
 
 def test_ground_truth_equals_the_ros_free_loop(flight: _Flight) -> None:
+    # Precondition: the fusion nodes saw the plant from its first tick (discovery was done).
+    first = 'first tick: t=0.002 s'
+    assert first in flight.logs['marg_fusion_node'], flight.logs['marg_fusion_node']
+    assert first in flight.logs['position_fusion_node'], flight.logs['position_fusion_node']
+    late = [float(t) for t in re.findall(r'fused tick t=([0-9.]+) s arrived after it',
+                                         flight.logs['position_fusion_node'])]
+    assert not [t for t in late if t < flight.t_kill], late
     loop = _replay(flight)
     log = loop.log.arrays()
     t_ns = np.round(log['t'] * 1e9).astype(np.int64)
     got = [(i, flight.gt[k]) for i, k in enumerate(t_ns) if k in flight.gt]
-    # Best effort to this probe: nearly every tick arrives; the comparison needs most of them.
-    assert len(got) >= 0.98 * len(t_ns), (len(got), len(t_ns))
+    # Best effort to this probe (whose reader the plant may discover a little after its first
+    # ticks on the ground): nearly every tick from the first one received, before the takeoff.
+    first = got[0][0]
+    assert log['t'][first] < flight.events['takeoff'], log['t'][first]
+    assert len(got) >= 0.98 * (len(t_ns) - first), (len(got), len(t_ns) - first)
     assert flight.residuals_sent > 0.9 * MANEUVER_TIME / loop.period
     names = ('true_position', 'true_quat', 'true_velocity', 'true_omega')
     for j, name in enumerate(names):

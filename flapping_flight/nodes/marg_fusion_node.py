@@ -99,6 +99,9 @@ class MargFusionNode(Node):
             self._pub.publish(convert.fused_imu_msg(t, att.quat, att.omega, tick_imu.accel,
                                                     att.healthy))
             self.ticks += 1
+            if self._last is None:
+                self.get_logger().info(f'first tick: t={t:.3f} s, {len(samples[IMU_STREAM])} IMU '
+                                       f'and {len(samples[MAG_STREAM])} magnetometer samples')
             if self._last is not None and self._last[1] != att.healthy:
                 self.get_logger().info(f'attitude {"healthy" if att.healthy else "unhealthy"} '
                                        f'at t={t:.3f} s')

@@ -79,11 +79,13 @@ class PositionFusionNode(Node):
         self._clocks: deque[tuple[int, int]] = deque(
             maxlen=2 * self._node.value.max_clock_hold)
         self._clock_ns: int | None = None
+        self._boundary: int | None = None
         self._gate = bool(self.get_parameter('use_sim_time').value)
         self._t_last: float | None = None
         self._healthy: bool | None = None
         self._diag = Periodic(self._node.value.diagnostics_period)
-        self.counters = {'ticks': 0, 'stale_ticks': 0, 'mocap_received': 0, 'clock_overruns': 0}
+        self.counters = {'ticks': 0, 'stale_ticks': 0, 'mocap_received': 0, 'clock_overruns': 0,
+                         'late_mocap': 0}
         self._pub = self.create_publisher(ODOM.msg_type, ODOM.name, qos_profile(ODOM.qos))
         self._diag_pub = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
@@ -109,8 +111,14 @@ class PositionFusionNode(Node):
     # --------------------------------------------------------------------- inputs
     def _on_mocap(self, msg, info: dict) -> None:
         self.counters['mocap_received'] += 1
-        self._mocap.append((info['source_timestamp'],
-                            convert.mocap_sample(msg, float('nan'))))
+        src = info['source_timestamp']
+        if self._boundary is not None and src <= self._boundary:
+            self.counters['late_mocap'] += 1
+            self.get_logger().warn(
+                f'{MOCAP_POSE.name} published before the /clock of the fused tick '
+                f't={self._t_last:.6f} s arrived after it: fused one tick late',
+                throttle_duration_sec=1.0)
+        self._mocap.append((src, convert.mocap_sample(msg, float('nan'))))
 
     def _on_clock(self, msg, info: dict) -> None:
         self._clock_ns = seconds_ns(convert.from_stamp(msg.clock))
@@ -140,6 +148,7 @@ class PositionFusionNode(Node):
         else:
             taken = [m for m in self._mocap if m[0] <= boundary]
             self._mocap = [m for m in self._mocap if m[0] > boundary]
+            self._boundary = boundary
         return [MocapSample(m.t_capture, t, m.position, m.quat) for _, m in taken]
 
     def _tick(self, t: float, quat, tick_imu, attitude_healthy: bool) -> None:
@@ -149,6 +158,9 @@ class PositionFusionNode(Node):
                                    f'tick ({self._t_last:.6f} s): dropped',
                                    throttle_duration_sec=1.0)
             return
+        if self._t_last is None:
+            clock = '' if not self._gate else f', /clock at {(self._clock_ns or 0) * 1e-9:.3f} s'
+            self.get_logger().info(f'first tick: t={t:.3f} s{clock}')
         self._t_last = t
         mocap = self._take_mocap(t)
         pos = self.stack.position_step(t, tick_imu, quat, mocap)
