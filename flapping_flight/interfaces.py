@@ -62,8 +62,14 @@ MOCAP_POSE = Topic('mocap/pose', 'geometry_msgs/msg/PoseStamped', SENSOR, 200.0)
 IMU_FUSED = Topic('imu/data', 'sensor_msgs/msg/Imu', SENSOR, 500.0)
 ODOM = Topic('odom', 'nav_msgs/msg/Odometry', SENSOR, 500.0)
 SETPOINT = Topic('setpoint', 'geometry_msgs/msg/PoseStamped', LATCHED, None)
+#: controller_node: the same move as a step, the reference put at rest at the new point at
+#: once (the escape's setpoint jump, policy.yaml ``task.setpoint: jump``); HOVER only.
+#: Volatile: a controller started later must not replay an old jump.
+SETPOINT_JUMP = Topic('setpoint/jump', 'geometry_msgs/msg/PoseStamped', RELIABLE, None)
 WINGBEAT_CMD = Topic('wingbeat_cmd', 'std_msgs/msg/Float64MultiArray', RELIABLE, 500.0)
 POLICY_RESIDUAL = Topic('policy/residual', 'std_msgs/msg/Float64MultiArray', RELIABLE, 500.0)
+#: policy_node: the escape's state (phase, armed, reason, t0, completion), on every change.
+POLICY_STATE = Topic('policy/state', 'diagnostic_msgs/msg/DiagnosticStatus', LATCHED, None)
 CONTROLLER_STATE = Topic('controller/state', 'std_msgs/msg/Float64MultiArray', SENSOR, 500.0)
 GROUND_TRUTH = Topic('sim/ground_truth', 'nav_msgs/msg/Odometry', SENSOR, 500.0)
 WING_STATE = Topic('sim/wing_state', 'sensor_msgs/msg/JointState', SENSOR, 1000.0)

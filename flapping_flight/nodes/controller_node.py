@@ -1,6 +1,7 @@
 """controller_node: the 500 Hz supervisor and ARC, one command per odom message.
 
-Subscribes odom (marg_fusion_node -> position_fusion_node), policy/residual and setpoint;
+Subscribes odom (marg_fusion_node -> position_fusion_node), policy/residual, setpoint and
+setpoint/jump;
 publishes wingbeat_cmd, controller/state and /diagnostics; serves ``takeoff``, ``land``,
 ``track`` (std_srvs/Trigger) and ``maneuver`` (std_srvs/SetBool).
 
@@ -22,6 +23,13 @@ ROS-free loop's step at t; the replies carry the supervisor's message and that t
   configured ones, so the reference starts where it is); back to HOVER at the end;
 * ``setpoint`` (geometry_msgs/PoseStamped, frame ``world`` or empty): move the hover point and
   heading (yaw of the orientation); accepted in HOVER only (logged either way).
+* ``setpoint/jump`` (same message and checks): the same move as a step, the hover reference put
+  at rest at the new point at once (`Supervisor.set_setpoint`, then the sequencer's waypoint
+  filter reset there), as the escape environment's trigger does with ``task.setpoint: jump``
+  (`policy.env.trigger`). The policy node publishes it right after its ``maneuver`` arming
+  reply and before its first residual; in lockstep the controller is then waiting for that
+  residual, and this subscription is taken before policy/residual's, so the jump lands on the
+  arming tick as in the environment.
 
 Maneuver and policy residual: the policy node arms the residual input by calling ``maneuver``
 with ``data: true`` (in HOVER or TRACK) when its maneuver starts, and ``data: false`` when it
@@ -58,8 +66,8 @@ from flapping_flight.control import (ControllerParams, Estimate, Mode, Residual,
 from flapping_flight.control.params import NODE as CONTROLLER_NODE, validate
 from flapping_flight.estimation.load import load_gravity
 from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, LAND, MANEUVER, ODOM,
-                                        POLICY_RESIDUAL, qos_profile, SETPOINT, TAKEOFF, TRACK,
-                                        WINGBEAT_CMD, WORLD_FRAME)
+                                        POLICY_RESIDUAL, qos_profile, SETPOINT, SETPOINT_JUMP,
+                                        TAKEOFF, TRACK, WINGBEAT_CMD, WORLD_FRAME)
 from flapping_flight.nodes import convert
 from flapping_flight.nodes.diagnostics import diagnostic_array, ERROR, OK, WARN
 from flapping_flight.nodes.params import (ConfigParameters, ParameterFileError,
@@ -130,6 +138,9 @@ class ControllerNode(Node):
                                                 qos_profile(CONTROLLER_STATE.qos))
         self._pub_diag = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
+        # Created before policy/residual's: a ready jump is taken before a ready residual.
+        self.create_subscription(SETPOINT_JUMP.msg_type, SETPOINT_JUMP.name,
+                                 self._on_setpoint_jump, qos_profile(SETPOINT_JUMP.qos))
         self.create_subscription(POLICY_RESIDUAL.msg_type, POLICY_RESIDUAL.name,
                                  self._on_residual, qos_profile(POLICY_RESIDUAL.qos))
         self.create_subscription(ODOM.msg_type, ODOM.name, self._on_odom, qos_profile(ODOM.qos))
@@ -330,7 +341,10 @@ class ControllerNode(Node):
         return self._reply(response, (True, 'maneuver armed: residuals stamped at this tick or '
                                             'later are used'))
 
-    def _on_setpoint(self, msg) -> None:
+    def _on_setpoint_jump(self, msg) -> None:
+        self._on_setpoint(msg, jump=True)
+
+    def _on_setpoint(self, msg, jump: bool = False) -> None:
         frame, position, yaw = convert.setpoint_fields(msg)
         if frame not in ('', WORLD_FRAME):
             ok, why = False, f'frame {frame!r} is not {WORLD_FRAME!r}'
@@ -338,7 +352,11 @@ class ControllerNode(Node):
             ok, why = self._no_tick()
         else:
             ok, why = self.supervisor.set_setpoint(self.t, position, yaw)
-        text = (f'setpoint ({position[0]:.3f}, {position[1]:.3f}, {position[2]:.3f}) m, yaw '
+            if ok and jump:
+                self.supervisor.sequencer.filter.reset(self.t, position, yaw)
+                why = 'jumped'
+        kind = 'setpoint jump' if jump else 'setpoint'
+        text = (f'{kind} ({position[0]:.3f}, {position[1]:.3f}, {position[2]:.3f}) m, yaw '
                 f'{yaw:.3f} rad: {why}' + ('' if self.t is None else f' (t={self.t:.9f} s)'))
         if ok:
             self.get_logger().info(text)
