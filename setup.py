@@ -16,6 +16,7 @@ NODE_SCRIPTS = [
     'position_fusion_node = flapping_flight.nodes.position_fusion_node:main',
     'controller_node = flapping_flight.nodes.controller_node:main',
     'hardware_bridge_node = sim_node.nodes.hardware_bridge_node:main',
+    'policy_node = policy.nodes.policy_node:main',
 ]
 CLI_SCRIPTS = [
     'flapping-flight = flapping_flight.cli:main',

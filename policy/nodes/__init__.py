@@ -1,0 +1,1 @@
+"""The escape policy on the node graph: the session core and the policy_node shell."""
