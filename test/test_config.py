@@ -235,7 +235,16 @@ def test_flatten_and_unflatten_are_inverse() -> None:
     assert unflatten(flat) == nested
 
 
-PARAM_FILES = sorted((ROOT / 'params').glob('*.yaml'))
+#: Graph descriptions (graph_*.yaml) are not ROS parameter files: the launcher reads them.
+GRAPH_FILES = sorted((ROOT / 'params').glob('graph_*.yaml'))
+PARAM_FILES = sorted(set((ROOT / 'params').glob('*.yaml')) - set(GRAPH_FILES))
+
+
+@pytest.mark.parametrize('path', GRAPH_FILES, ids=lambda p: p.name)
+def test_every_graph_description_loads(path: Path) -> None:
+    from flapping_flight.bringup import load_graph
+    graph = load_graph(path)
+    assert graph.nodes, f'{path.name} names no node'
 
 
 def test_params_folder_has_the_core_files() -> None:
