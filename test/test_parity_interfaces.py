@@ -160,7 +160,10 @@ def test_imu_and_mag_messages_have_the_same_frame_and_layout(nodes):
     probe.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, got['imu'].append,
                               qos_profile(IMU_RAW.qos))
     probe.create_subscription(MAG.msg_type, MAG.name, got['mag'].append, qos_profile(MAG.qos))
-    # sim_node starts once a command publisher exists (and its start delay passed).
+    # sim_node starts once a command publisher exists, its sensor topics are matched (mocap
+    # included) and its start delay passed.
+    probe.create_subscription(MOCAP_POSE.msg_type, MOCAP_POSE.name, lambda _m: None,
+                              qos_profile(MOCAP_POSE.qos))
     probe.create_publisher(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name,
                            qos_profile(WINGBEAT_CMD.qos))
     # The robot: heard of the bridge through its heartbeat, it sends two samples.

@@ -238,7 +238,12 @@ class SimNode(Node):
     def _watchdog(self) -> None:
         cfg = self._node.value
         if not self._started:
-            if self.count_publishers(WINGBEAT_CMD.name) == 0:
+            # Start once the controller publishes commands and the sensor topics are matched
+            # by their consumers (a loaded machine discovers slowly; ticks published before the
+            # fusion nodes match would be lost and lockstep would stall at once).
+            if self.count_publishers(WINGBEAT_CMD.name) == 0 or any(
+                    self._pubs[t.name].get_subscription_count() == 0
+                    for t in (IMU_RAW, MAG, MOCAP_POSE)):
                 return
             if self._seen_controller is None:
                 self._seen_controller = time.monotonic()
