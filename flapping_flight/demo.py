@@ -1,0 +1,271 @@
+"""``flapping-flight demo`` (``make demo``): fly the simulated escape through the ROS graph.
+
+With no other step it brings up the simulated graph in lockstep with the recorder
+(``flapping-flight launch sim --record``), takes off from the ground, hovers, calls
+``escape/trigger`` as a user would, lets the policy fly the escape, hovers at the new point,
+lands, shuts the graph down and analyses the bag it just wrote (``flapping-flight analyze``),
+printing where the bag, the report and the plots are and the headline numbers. Progress is shown
+while it runs; the graph's own log goes to ``launch.log`` in the output folder.
+
+The client side here is one small rclpy node on sim time: it calls the Trigger services and
+watches ``controller/state`` (mode, reference) to know when each phase is done. Every wait is
+bounded in wall time and sim time (``params/demo.yaml``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import datetime
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from flapping_flight.config import build, load_params, spec
+
+DEMO_FILE = 'demo'
+
+
+@dataclass(frozen=True, slots=True)
+class DemoConfig:
+    """Timings and limits of the demo (params/demo.yaml ``demo``)."""
+
+    schema_version: int = spec('-', 'file format version', lo=1, hi=1)
+    hover_altitude: float = spec('m', 'hover height of the demo', lo=0.05, hi=2.0)
+    hover_before_trigger: float = spec('s', 'sim time hovering before the trigger', lo=0.0)
+    hover_after_escape: float = spec('s', 'sim time hovering at the new point', lo=0.0)
+    escape_timeout: float = spec('s', 'sim time the escape may take', lo=0.1)
+    takeoff_timeout: float = spec('s', 'sim time from takeoff to hover', lo=0.1)
+    land_timeout: float = spec('s', 'sim time from the land call to motors off', lo=0.1)
+    startup_timeout: float = spec('s', 'wall time for the graph to come up', lo=1.0)
+    shutdown_timeout: float = spec('s', 'wall time for the graph to stop', lo=1.0)
+    stall_timeout: float = spec('s', 'wall time without sim-time progress before giving up',
+                                lo=1.0)
+
+
+def load_demo_config(name: str = DEMO_FILE) -> DemoConfig:
+    """Read params/demo.yaml."""
+    source = str(name)
+    return build(DemoConfig, load_params(name)['demo'], source, 'demo.')
+
+
+class DemoError(RuntimeError):
+    """A demo phase did not complete; the message says which and why."""
+
+
+def _say(text: str) -> None:
+    sys.stdout.write(f'[demo] {text}\n')
+    sys.stdout.flush()
+
+
+class _Client:
+    """The demo's rclpy node: service calls and controller/state, spun in a thread."""
+
+    def __init__(self, domain_id: int | None) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+
+        from flapping_flight.control import TELEMETRY_LABELS
+        from flapping_flight.interfaces import (CONTROLLER_STATE, ESCAPE_TRIGGER, LAND,
+                                                qos_profile, TAKEOFF)
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context,
+                   domain_id=domain_id if domain_id is not None else None)
+        self.node = Node('demo_client', context=self.context,
+                         parameter_overrides=[Parameter('use_sim_time', value=True)])
+        self.labels = TELEMETRY_LABELS
+        self.state: tuple[float, ...] | None = None
+        self.state_wall = time.monotonic()
+        self.node.create_subscription(CONTROLLER_STATE.msg_type, CONTROLLER_STATE.name,
+                                      self._on_state, qos_profile(CONTROLLER_STATE.qos))
+        srv = TAKEOFF.srv_type
+        self.clients = {s.name: self.node.create_client(srv, s.name)
+                        for s in (TAKEOFF, LAND, ESCAPE_TRIGGER)}
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - the context was shut down under the spin
+            return
+
+    def _on_state(self, msg) -> None:
+        self.state = tuple(msg.data)
+        self.state_wall = time.monotonic()
+
+    def value(self, label: str) -> float:
+        """Return the newest controller/state value of `label` (NaN before the first)."""
+        if self.state is None or len(self.state) != len(self.labels):
+            return float('nan')
+        return self.state[self.labels.index(label)]
+
+    @property
+    def sim_time(self) -> float:
+        """Return the newest controller/state time [s] (sim time)."""
+        return self.value('t')
+
+    def wait_services(self, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        for name, client in self.clients.items():
+            while not client.wait_for_service(timeout_sec=0.5):
+                if time.monotonic() > end:
+                    raise DemoError(f'service {name!r} did not appear within {timeout:.0f} s')
+
+    def call(self, name: str, timeout: float = 10.0) -> tuple[bool, str]:
+        from std_srvs.srv import Trigger
+        future = self.clients[name].call_async(Trigger.Request())
+        end = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > end:
+                raise DemoError(f'service {name!r} did not answer within {timeout:.0f} s')
+            time.sleep(0.01)
+        res = future.result()
+        return bool(res.success), str(res.message)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def _wait(client: _Client, cfg: DemoConfig, what: str, done, sim_timeout: float) -> None:
+    """Wait until done() is true, bounded in sim time and by stalls in wall time."""
+    start = client.sim_time
+    last_t, last_wall = start, time.monotonic()
+    shown = time.monotonic()
+    while not done():
+        time.sleep(0.02)
+        t = client.sim_time
+        if t == t and t != last_t:
+            last_t, last_wall = t, time.monotonic()
+        if time.monotonic() - last_wall > cfg.stall_timeout:
+            raise DemoError(f'{what}: sim time stalled at {last_t:.2f} s for '
+                            f'{cfg.stall_timeout:.0f} s wall (see launch.log)')
+        if start == start and t - start > sim_timeout:
+            raise DemoError(f'{what}: not done after {sim_timeout:.1f} s of sim time')
+        if time.monotonic() - shown > 2.0:
+            shown = time.monotonic()
+            mode = client.value('mode')
+            _say(f'  t={t:6.2f} s  mode={_mode_name(mode)}  z={client.value("z_f"):.3f} m')
+
+
+def _mode_name(value: float) -> str:
+    from flapping_flight.control import Mode
+    try:
+        return Mode(int(value)).name
+    except ValueError:
+        return '?'
+
+
+def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
+    """Run the graph and the flight; return the bag path."""
+    from flapping_flight.control import Mode
+    bag = out / 'flight.mcap'
+    cmd = [sys.executable, '-m', 'flapping_flight.cli', 'launch', 'sim', '--record',
+           '--bag', str(bag), '--seed', str(args.seed),
+           '--mode', 'realtime' if args.realtime else 'lockstep',
+           '--set', ('controller_node.controller.reference.sequencer.hover_altitude='
+                     f'{cfg.hover_altitude}')]
+    if args.domain_id is not None:
+        cmd += ['--domain-id', str(args.domain_id)]
+    log = open(out / 'launch.log', 'w')
+    _say('starting the graph: ' + ' '.join(cmd[3:]))
+    launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    client = None
+    try:
+        client = _Client(args.domain_id)
+        client.wait_services(cfg.startup_timeout)
+        _say('graph up; waiting for the estimators, then taking off')
+        end = time.monotonic() + cfg.startup_timeout
+        while True:
+            ok, message = client.call('takeoff')
+            if ok:
+                break
+            if launcher.poll() is not None:
+                raise DemoError(f'the graph exited ({launcher.returncode}); see launch.log')
+            if time.monotonic() > end:
+                raise DemoError(f'takeoff refused for {cfg.startup_timeout:.0f} s: {message}')
+            time.sleep(0.2)
+        _say(f'takeoff: {message}')
+        _wait(client, cfg, 'takeoff', lambda: client.value('mode') == Mode.HOVER,
+              cfg.takeoff_timeout)
+        t_hover = client.sim_time
+        _wait(client, cfg, 'hover', lambda: client.sim_time - t_hover >= cfg.hover_before_trigger,
+              cfg.hover_before_trigger + 5.0)
+        ok, message = client.call('escape/trigger')
+        _say(f'escape/trigger: {message}')
+        if not ok:
+            raise DemoError(f'escape refused: {message}')
+        t0 = client.sim_time
+        _wait(client, cfg, 'escape', lambda: client.value('maneuver') == 0.0
+              and client.sim_time - t0 > 0.1, cfg.escape_timeout)
+        t_new = client.sim_time
+        _say(f'escape done after {t_new - t0:.2f} s; hovering at the new point')
+        _wait(client, cfg, 'hover after the escape',
+              lambda: client.sim_time - t_new >= cfg.hover_after_escape,
+              cfg.hover_after_escape + 5.0)
+        ok, message = client.call('land')
+        _say(f'land: {message}')
+        _wait(client, cfg, 'landing', lambda: client.value('mode') == Mode.IDLE,
+              cfg.land_timeout)
+        _say(f'landed, motors off at t={client.sim_time:.2f} s')
+    finally:
+        if client is not None:
+            client.close()
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGINT)
+            try:
+                launcher.wait(timeout=cfg.shutdown_timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(launcher.pid, signal.SIGKILL)
+                launcher.wait()
+        log.close()
+    _say(f'graph stopped (launcher exit {launcher.returncode})')
+    return bag
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the ``demo`` options."""
+    parser.add_argument('--realtime', action='store_true',
+                        help='pace the plant to the wall clock instead of lockstep')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the simulated run')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='output folder (default bags/demo_<date-time>)')
+    parser.add_argument('--skip-analysis', action='store_true', help='do not analyse the bag')
+    parser.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID to use')
+    parser.add_argument('--config', default=DEMO_FILE, help='demo parameter file')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo; 0 on success, 1 when a phase failed."""
+    cfg = load_demo_config(args.config)
+    stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
+    out = args.out if args.out is not None else Path('bags') / f'demo_{stamp}'
+    out.mkdir(parents=True, exist_ok=True)
+    wall0 = time.monotonic()
+    try:
+        bag = fly(args, cfg, out)
+    except DemoError as exc:
+        _say(f'FAILED: {exc}')
+        return 1
+    _say(f'bag: {bag}')
+    if not args.skip_analysis:
+        from flapping_flight.bag.analysis import analyze_bag, write_outputs
+        analysis = analyze_bag(bag)
+        written = write_outputs(analysis, out / 'analysis')
+        sys.stdout.write(analysis.text() + '\n')
+        _say('report: ' + str(next(p for p in written if p.name == 'report.md')))
+        _say('plots: ' + ', '.join(str(p) for p in written if p.suffix == '.png'))
+    _say(f'done in {time.monotonic() - wall0:.0f} s wall')
+    return 0
