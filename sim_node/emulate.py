@@ -6,7 +6,9 @@ firmware rules of `sim_node.link.firmware` drive its motors from the latest acce
 its IMU streams out at 1 kHz, and the motors stop when commands stop for the watchdog time
 (params/hardware.yaml ``robot_emulator``; 50 ms) or on disarm. Runs until Ctrl-C, SIGTERM or
 ``--duration``. With ``--url pty://`` it opens a pseudo-terminal pair and prints the
-``serial://`` URL to give the bridge (``-p bridge.url:=...``).
+``serial://`` URL to give the bridge (``-p bridge.url:=...``). SIGUSR1 cuts the link (the
+robot's radio dies: nothing sent, nothing heard) and the next SIGUSR1 restores it, to try the
+bridge's and the stack's link-loss handling.
 
 With ``--mocap-topic NAME`` it also stands in for the lab's motion-capture system: a ROS node
 ``mocap_emulator`` publishes the plant's mocap poses (geometry_msgs/PoseStamped, frame world,
@@ -18,6 +20,7 @@ NAME, which the graph remaps onto ``mocap/pose`` as it would a real driver's top
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -40,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='stop after this many wall seconds (default: run until stopped)')
     parser.add_argument('--hardware', default='hardware', metavar='FILE',
                         help='link parameter file (default: params/hardware.yaml)')
+    parser.add_argument('--rt-priority', type=int, metavar='N',
+                        help='run with real-time (SCHED_FIFO) priority N (1-99): the robot is a '
+                        'microcontroller of its own, so a loaded host must not stall it '
+                        '(needs CAP_SYS_NICE; default: normal scheduling)')
     parser.add_argument('--mocap-topic', metavar='NAME',
                         help='also publish the mocap poses on this topic, as a mocap driver '
                         'would (for example mocap_emulator/pose; default: no mocap)')
@@ -88,6 +95,12 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0.0:
         sys.stderr.write(f'emulate-robot: --duration must be > 0, got {args.duration}\n')
         return 2
+    if args.rt_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        except (OSError, ValueError) as exc:
+            sys.stderr.write(f'emulate-robot: option --rt-priority {args.rt_priority}: {exc}\n')
+            return 2
     try:
         params = load_emulator_params(args.hardware, overrides=overrides)
         transport = open_transport(params.emulator.url)
@@ -115,6 +128,14 @@ def run(args: argparse.Namespace) -> int:
 
         emulator = build_emulator(plant, params, transport=transport,
                                   mocap_sink=to_mocap if mocap is not None else None)
+
+        def toggle_link(*_) -> None:
+            emulator.cut_link(not emulator.link_cut)
+            sys.stdout.write(f'emulate-robot: link {"cut" if emulator.link_cut else "restored"}'
+                             f' at robot time {emulator.robot_time():.3f} s\n')
+            sys.stdout.flush()
+
+        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, toggle_link)
         peer = (f', bridge url {transport.peer_url}' if isinstance(transport, PtyTransport)
                 else '')
         where = f', mocap on {args.mocap_topic}' if mocap is not None else ''
@@ -133,5 +154,5 @@ def run(args: argparse.Namespace) -> int:
           f'(real-time factor {st.real_time_factor:.3f}, {st.slips} slips), '
           f'{st.imu_frames} IMU frames, {fw.accepted} commands accepted '
           f'({fw.stale} stale, {fw.late} late), {fw.arms} arms, {fw.watchdog_cuts} watchdog '
-          f'cuts, crashed {st.crashed}', flush=True)
+          f'cuts, {st.link_cuts} link cuts, crashed {st.crashed}', flush=True)
     return 0

@@ -4,10 +4,12 @@
 MAVLink link, and the lab's mocap system publishing on ``mocap_emulator/pose``) and
 ``flapping-flight launch hardware`` (hardware_bridge_node, marg_fusion_node,
 position_fusion_node, controller_node on wall time, with the mocap topic remapped onto
-``mocap/pose`` as for a real driver) over loopback UDP (through a `Proxy` that can cut the
-link) or a serial pseudo-terminal pair; a `Monitor` node arms the robot, calls ``takeoff`` and
-watches the mocap poses (the truth on hardware), the /diagnostics of the bridge and the
-controller, and the controller's mode-change log lines. Used by test_bridge_hover*.py.
+``mocap/pose`` as for a real driver) over loopback UDP or a serial pseudo-terminal pair (the
+link is cut by the emulator's fault injection, SIGUSR1: the robot's radio dies); a `Monitor`
+node arms the robot, calls ``takeoff`` and watches the mocap poses (the truth on hardware),
+the /diagnostics of the bridge and the controller, and the controller's mode-change log lines.
+Used by test_bridge_hover*.py; `Proxy` (UDP between the bridge and the robot, cutting and
+injecting) by test_bridge_node.py.
 """
 
 import math
@@ -39,6 +41,7 @@ HOVER_S = 10.0
 HOVER_TOL = 0.05             # m, on the mocap altitude during the hover
 START_TIMEOUT = 60.0         # s, graph up, aligned and accepting takeoff
 CLIMB_TIMEOUT = 15.0         # s, takeoff to HOVER
+RT_PRIORITY = 10             # SCHED_FIFO priority of the emulator, when permitted
 SEQ = load_stack_config().controller.reference.sequencer
 #: A supervisor mode change, as controller_node logs it (through the launcher's prefix).
 MODE_LINE = r'\[controller_node\].*mode (\w+) at t='
@@ -226,10 +229,21 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _rt_option() -> list[str]:
+    """Return the emulator's real-time priority option when this process may grant it.
+
+    The robot is a microcontroller of its own; on a shared 2-core test machine the emulator
+    competes with the graph and stalls for tens of ms under normal scheduling (a stall the
+    bridge would rightly report as a link loss).
+    """
+    probe = subprocess.run([sys.executable, '-c', 'import os; os.sched_setscheduler(0, '
+                            'os.SCHED_FIFO, os.sched_param(1))'], capture_output=True)
+    return ['--rt-priority', str(RT_PRIORITY)] if probe.returncode == 0 else []
+
+
 def fly(link: str, cut: bool, escape: bool = False) -> None:
     """Arm, take off, hover 10 s; then optionally cut the link or trigger the escape."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID))
-    proxy = None
     processes: list[Process] = []
     monitor = Monitor()
     try:
@@ -239,11 +253,10 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
         else:
             robot_url = 'pty://'
         emulator = Process([str(BIN / 'flapping-flight'), 'emulate-robot', '--url', robot_url,
-                            '--mocap-topic', MOCAP_TOPIC], env)
+                            '--mocap-topic', MOCAP_TOPIC, *_rt_option()], env)
         processes.append(emulator)
         if link == 'udp':
-            proxy = Proxy(port)
-            bridge_url = f'udp://127.0.0.1:{proxy.port}'
+            bridge_url = f'udp://127.0.0.1:{port}'
         else:
             bridge_url = emulator.wait_for(r'bridge url (serial://\S+?),', 30.0).group(1)
         launcher = Process([str(BIN / 'flapping-flight'), 'launch', 'hardware',
@@ -288,8 +301,9 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
             assert low > cfg.ground_contact_height
             assert monitor.modes[-1][1] == 'HOVER'
         if cut:
-            proxy.cut.set()
+            emulator.proc.send_signal(signal.SIGUSR1)         # the robot's radio dies
             cut_at = time.time()
+            emulator.wait_for(r'link cut at robot time', 5.0)
             monitor.wait(lambda: any(t > cut_at and lv == 2 and v['link'] == 'lost'
                                      for t, lv, v in monitor.health), 5.0,
                          'the bridge reporting the loss')
@@ -299,17 +313,15 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
             assert launcher.proc.poll() is None and emulator.proc.poll() is None
         assert launcher.stop() == 0, launcher.text()[-3000:]
         assert emulator.stop() == 0
-        summary = emulator.wait_for(r'(\d+) watchdog cuts', 5.0)
+        summary = emulator.wait_for(r'(\d+) watchdog cuts, (\d+) link cuts', 5.0)
         if cut:
-            assert int(summary.group(1)) >= 1
+            assert int(summary.group(1)) >= 1 and int(summary.group(2)) == 1
             assert 'link lost' in launcher.text()
     finally:
         for proc in processes:
             if proc.proc.poll() is None:
                 proc.stop(signal.SIGTERM, timeout=10.0)
             sys.stderr.write('\n'.join(proc.lines[-60:]) + '\n')   # shown when a test fails
-        if proxy is not None:
-            proxy.close()
         monitor.close()
 
 

@@ -17,6 +17,9 @@ falls behind the wall clock it catches up tick by tick; beyond ``max_lag`` it gi
 lost time instead (a *slip*, counted), so the robot clock stays continuous and monotonic.
 HEARTBEAT goes out every ``heartbeat_period`` and at once when the firmware state changes.
 
+Fault injection: `cut_link` kills the robot's radio (nothing sent, everything received dropped
+unread) while the plant and the firmware run on, so its watchdog acts as on a real link loss.
+
 Motion capture is not the robot's: a lab's mocap system sees the robot from outside. With a
 ``mocap_sink`` the emulator stands in for that system too and hands each plant mocap sample
 (robot-clock stamps) to the sink when the robot clock reaches its arrival time; `anchor` maps
@@ -91,6 +94,9 @@ class EmulatorStats:
     wall_time: float = 0.0
     plant_time: float = 0.0
     crashed: bool = False
+    cut_frames_out: int = 0   # frames not sent while the link was cut
+    cut_bytes_in: int = 0     # bytes dropped unread while the link was cut
+    link_cuts: int = 0
     commands_applied: list[Any] = field(default_factory=list)
 
     @property
@@ -145,6 +151,7 @@ class RobotEmulator:
         self._anchor = 0.0
         self._outbox: deque[ImuReport] = deque()
         self._mocap: deque[MocapSample] = deque()
+        self._cut = False
 
     @property
     def anchor(self) -> float:
@@ -226,9 +233,27 @@ class RobotEmulator:
         if self.mocap_sink is not None:
             self._mocap.extend(result.sensors.mocap)
 
+    @property
+    def link_cut(self) -> bool:
+        """Return whether the link is cut (fault injection: the robot's radio is dead)."""
+        return self._cut
+
+    def cut_link(self, cut: bool) -> None:
+        """Cut (True) or restore (False) the link: while cut nothing is sent or acted on.
+
+        The plant and the firmware run on: without commands its watchdog cuts the motors.
+        Callable from a signal handler or another thread.
+        """
+        if cut and not self._cut:
+            self.stats.link_cuts += 1
+        self._cut = cut
+
     def _receive(self) -> None:
         data = self.transport.recv()
         if not data:
+            return
+        if self._cut:
+            self.stats.cut_bytes_in += len(data)
             return
         now_us = usec(self.robot_time())
         for packet in self.parser.feed(data):
@@ -245,6 +270,9 @@ class RobotEmulator:
         return self._send(frame)
 
     def _send(self, frame: bytes) -> bool:
+        if self._cut:
+            self.stats.cut_frames_out += 1
+            return False
         sent = self.transport.send(frame)
         self.stats.frames_sent += sent
         return sent

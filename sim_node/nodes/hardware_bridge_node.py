@@ -149,7 +149,9 @@ class HardwareBridgeNode(Node):
                 wait = min(wait, fill)
             readable, _, _ = select.select([fd], [], [], min(max(wait, 0.0), LOOP_WAIT))
             with self._lock:
-                data = tx.recv() if readable else b''
+                # Read even when select saw nothing: this thread may have been descheduled
+                # since, and the loss check must never run with frames left unread.
+                data = tx.recv()
                 out = Received()
                 if data:
                     out = core.receive(data, time.monotonic_ns(), self._now_ns())
