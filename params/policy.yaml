@@ -19,6 +19,10 @@ policy_node:
       observation:
         position_bound: 1.0           # m; |fused p - p_T| per axis is clipped here (Box bound)
         velocity_bound: 10.0          # m/s; |fused v| per axis (Box bound)
+        # The policy sees each clipped value divided by its scale (1: raw SI values, Flappy)
+        position_scale: 1.0           # m
+        velocity_scale: 1.0           # m/s
+        rate_scale: 1.0               # rad/s
       task:
         target_offset: [-0.21, 0.0, 0.0]   # m; p_T - p0, three wing lengths backward (paper)
         target_heading: 3.141592653589793  # rad; psi_T = 180 deg (paper)
@@ -105,6 +109,11 @@ policy_training:
   ros__parameters:
     training:
       schema_version: 1
+      # ddpg (the paper) or td3 (ours: twin critics, delayed actor, target policy smoothing)
+      algorithm: ddpg
+      td3_policy_delay: 2             # TD3 defaults (Fujimoto 2018)
+      td3_target_noise: 0.2
+      td3_noise_clip: 0.5
       seed: 0
       episodes: 500                   # training episodes (about, the paper)
       max_timesteps: 1000000          # hard cap on env steps
@@ -126,7 +135,12 @@ policy_training:
       actor_learning_rate: 1.0e-4
       critic_learning_rate: 1.0e-3
       critic_l2: 1.0e-2
-      learning_starts: 1000           # random-policy samples before the first update
+      # Actor loss -Q(s, pi(s)) + actor_action_l2 sum pi(s)^2 (ours: keeps the residual small
+      # where the critic knows nothing; 0 = the paper)
+      actor_action_l2: 0.0
+      learning_starts: 1000           # samples before the first update, drawn by ...
+      warmup: random                  # ... random: uniform actions (SB3, Lillicrap); policy:
+                                      # the (near-zero) actor plus exploration noise (ours)
       train_every: 1                  # env steps between update rounds ...
       gradient_steps: 1               # ... and gradient steps per round
       ou_sigma: 0.2

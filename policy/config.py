@@ -54,6 +54,9 @@ class ObservationConfig:
     velocity_bound: float = spec('m/s', 'per-axis bound of the fused velocity', lo=1e-3)
     rate_bound: float = spec('rad/s', 'per-axis bound of the rates (stack.yaml gyro_range)',
                              lo=1e-3)
+    position_scale: float = spec('m', 'the policy sees position / this', lo=1e-6)
+    velocity_scale: float = spec('m/s', 'the policy sees velocity / this', lo=1e-6)
+    rate_scale: float = spec('rad/s', 'the policy sees rates / this', lo=1e-6)
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +149,10 @@ class TrainingConfig:
     """DDPG training (``training`` of policy_training)."""
 
     schema_version: int = spec('', 'training schema', lo=1)
+    algorithm: str = spec('', 'ddpg (the paper) or td3', choices=('ddpg', 'td3'))
+    td3_policy_delay: int = spec('', 'critic updates per actor update (td3)', lo=1)
+    td3_target_noise: float = spec('-', 'target policy smoothing std (td3)', lo=0.0)
+    td3_noise_clip: float = spec('-', 'target policy smoothing clip (td3)', lo=0.0)
     seed: int = spec('', 'seed of networks, noise, pool and episode draws', lo=0)
     episodes: int = spec('', 'training episodes', lo=1)
     max_timesteps: int = spec('', 'cap on env steps', lo=1)
@@ -163,7 +170,10 @@ class TrainingConfig:
     actor_learning_rate: float = spec('-', 'Adam', lo=0.0)
     critic_learning_rate: float = spec('-', 'Adam', lo=0.0)
     critic_l2: float = spec('-', 'critic weight decay', lo=0.0)
+    actor_action_l2: float = spec('-', 'penalty on sum pi(s)^2 in the actor loss', lo=0.0)
     learning_starts: int = spec('', 'samples before the first update', lo=0)
+    warmup: str = spec('', 'actions before learning_starts: random or policy (+ noise)',
+                       choices=('random', 'policy'))
     train_every: int = spec('', 'env steps between update rounds', lo=1)
     gradient_steps: int = spec('', 'gradient steps per round', lo=1)
     ou_sigma: float = spec('-', 'Ornstein-Uhlenbeck exploration sigma', lo=0.0)

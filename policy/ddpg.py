@@ -26,7 +26,7 @@ from flapping_flight.stack import load_stack_config
 import gymnasium
 import numpy as np
 from sim_node.plant import load_plant_config
-from stable_baselines3 import DDPG
+from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 import torch
@@ -56,20 +56,31 @@ class ScaledReward(gymnasium.RewardWrapper):
         return self.scale * r
 
 
-class EscapeDDPG(DDPG):
-    """DDPG with separate actor/critic learning rates, critic L2 and small output layers."""
+class _EscapeLearner:
+    """Separate actor/critic learning rates, critic L2, small output layers, policy warm-up."""
 
     def __init__(self, *args: Any, actor_lr: float, critic_lr: float, critic_l2: float,
-                 final_init: float, **kwargs: Any) -> None:
+                 final_init: float, warmup_policy: bool = False, action_l2: float = 0.0,
+                 **kwargs: Any) -> None:
         self._rates = (float(actor_lr), float(critic_lr), float(critic_l2), float(final_init))
+        self._warmup_policy = bool(warmup_policy)
+        self._action_l2 = float(action_l2)
         super().__init__(*args, **kwargs)
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None,
+                       n_envs: int = 1) -> Any:
+        """Warm up with the actor plus noise instead of uniform actions when asked."""
+        return super()._sample_action(0 if self._warmup_policy else learning_starts,
+                                      action_noise, n_envs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
         actor_lr, critic_lr, l2, init = self._rates
         if init > 0.0:
             with torch.no_grad():
-                for layer in (_last_linear(self.actor.mu), _last_linear(self.critic.qf0)):
+                layers = [_last_linear(self.actor.mu)] + [
+                    _last_linear(q) for q in self.critic.q_networks]
+                for layer in layers:
                     layer.weight.uniform_(-init, init)
                     layer.bias.uniform_(-init, init)
         self.actor_target.load_state_dict(self.actor.state_dict())
@@ -77,23 +88,46 @@ class EscapeDDPG(DDPG):
         self.actor.optimizer = torch.optim.Adam(self.actor.parameters(), lr=actor_lr)
         self.critic.optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr,
                                                  weight_decay=l2)
+        if self._action_l2 > 0.0:
+            # SB3 uses q1_forward only in the actor loss -q1(s, pi(s)): penalise there.
+            q1, lam = self.critic.q1_forward, self._action_l2
+
+            def penalised(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+                return q1(obs, actions) - lam * (actions ** 2).sum(dim=1, keepdim=True)
+
+            self.critic.q1_forward = penalised
 
     def _update_learning_rate(self, optimizers: Any) -> None:
         """Keep the two fixed learning rates (SB3 would set one schedule on both)."""
+
+
+class EscapeDDPG(_EscapeLearner, DDPG):
+    """DDPG (the paper's algorithm) with the escape learner's settings."""
+
+
+class EscapeTD3(_EscapeLearner, TD3):
+    """TD3 (twin critics, delayed actor, target smoothing) with the same settings (ours)."""
 
 
 def _last_linear(seq: nn.Sequential) -> nn.Linear:
     return [m for m in seq if isinstance(m, nn.Linear)][-1]
 
 
-def build_model(env: gymnasium.Env, tc: TrainingConfig, total_steps: int) -> EscapeDDPG:
-    """Return the DDPG learner for `env` configured by `tc`."""
+def build_model(env: gymnasium.Env, tc: TrainingConfig,
+                total_steps: int) -> EscapeDDPG | EscapeTD3:
+    """Return the DDPG (or TD3) learner for `env` configured by `tc`."""
     noise = OrnsteinUhlenbeckActionNoise(
         mean=np.zeros(obs_spec.ACTION_DIM), sigma=tc.ou_sigma * np.ones(obs_spec.ACTION_DIM),
         theta=tc.ou_theta, dt=tc.ou_dt)
+    td3 = tc.algorithm == 'td3'
     policy_kwargs = {'net_arch': {'pi': list(tc.actor_layers), 'qf': list(tc.critic_layers)},
-                     'activation_fn': nn.Tanh, 'n_critics': 1}
-    return EscapeDDPG(
+                     'activation_fn': nn.Tanh, 'n_critics': 2 if td3 else 1}
+    extra: dict[str, Any] = {}
+    if td3:
+        extra = {'policy_delay': tc.td3_policy_delay, 'target_policy_noise': tc.td3_target_noise,
+                 'target_noise_clip': tc.td3_noise_clip}
+    cls = EscapeTD3 if td3 else EscapeDDPG
+    return cls(
         'MlpPolicy', env, learning_rate=tc.critic_learning_rate,
         buffer_size=min(tc.buffer_size, total_steps), learning_starts=tc.learning_starts,
         batch_size=tc.batch_size, tau=tc.tau, gamma=tc.gamma,
@@ -102,10 +136,11 @@ def build_model(env: gymnasium.Env, tc: TrainingConfig, total_steps: int) -> Esc
         replay_buffer_kwargs={'handle_timeout_termination': tc.timeout_bootstrap},
         policy_kwargs=policy_kwargs, seed=tc.seed, device='cpu', verbose=0,
         actor_lr=tc.actor_learning_rate, critic_lr=tc.critic_learning_rate,
-        critic_l2=tc.critic_l2, final_init=tc.final_layer_init)
+        critic_l2=tc.critic_l2, final_init=tc.final_layer_init,
+        warmup_policy=tc.warmup == 'policy', action_l2=tc.actor_action_l2, **extra)
 
 
-def actor_of(model: EscapeDDPG, layers: tuple[int, ...]) -> Actor:
+def actor_of(model: EscapeDDPG | EscapeTD3, layers: tuple[int, ...]) -> Actor:
     """Return a standalone copy of the learner's actor."""
     actor = Actor(layers)
     actor.net.load_state_dict(model.actor.mu.state_dict())

@@ -15,8 +15,10 @@ idx   name                       unit    content
 
 (MODEL.md 9.1: the paper lists rates before velocities, Flappy velocities before rates; this
 spec freezes Flappy's order.) Each value is clipped to its declared bound (R entries to [-1, 1],
-position, velocity and rates to the configured bounds), non-finite values become 0, so every
-observation lies in `observation_bounds`. The length never depends on a rate setting.
+position, velocity and rates to the configured bounds), non-finite values become 0, and the
+position, velocity and rate entries are divided by their configured scales (1 = raw SI, as
+Flappy), so every observation lies in `observation_bounds`. The length never depends on a rate
+setting.
 
 Action: a in [-1, 1]^4, channels `flapping_flight.datatypes.COMMAND_LABELS` (u_z, delta_v,
 v_0, delta_sigma), scaled to the residual by `scale_action` (affine, Flappy: lo + (a + 1)(hi -
@@ -49,11 +51,18 @@ VELOCITY = slice(12, 15)
 RATES = slice(15, 18)
 
 
+def observation_scales(cfg: ObservationConfig) -> np.ndarray:
+    """Return the (18,) divisors of the observation (1 for the rotation entries)."""
+    return np.concatenate([np.ones(9), np.full(3, cfg.position_scale),
+                           np.full(3, cfg.velocity_scale), np.full(3, cfg.rate_scale)])
+
+
 def observation_bounds(cfg: ObservationConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Return the (low, high) float32 bounds of the observation."""
+    """Return the (low, high) float32 bounds of the (scaled) observation."""
     high = np.concatenate([np.ones(9), np.full(3, cfg.position_bound),
                            np.full(3, cfg.velocity_bound), np.full(3, cfg.rate_bound)])
-    return (-high).astype(np.float32), high.astype(np.float32)
+    high = (high / observation_scales(cfg)).astype(np.float32)
+    return -high, high
 
 
 def build_observation(quat: npt.ArrayLike, position: npt.ArrayLike, velocity: npt.ArrayLike,
@@ -82,14 +91,14 @@ def build_observation(quat: npt.ArrayLike, position: npt.ArrayLike, velocity: np
         rot = np.zeros(9)
     obs = np.concatenate([rot, np.asarray(position, dtype=float) - np.asarray(target, float),
                           np.asarray(velocity, dtype=float), np.asarray(rates, dtype=float)])
-    obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+    obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0) / observation_scales(cfg)
     low, high = observation_bounds(cfg)
     return np.clip(obs.astype(np.float32), low, high)
 
 
-def split_observation(obs: npt.ArrayLike) -> dict[str, np.ndarray]:
-    """Return the parts of an observation: rotation (3, 3), position, velocity, rates."""
-    o = np.asarray(obs, dtype=float).reshape(OBS_DIM)
+def split_observation(obs: npt.ArrayLike, cfg: ObservationConfig) -> dict[str, np.ndarray]:
+    """Return the parts of an observation in SI units: rotation, position, velocity, rates."""
+    o = np.asarray(obs, dtype=float).reshape(OBS_DIM) * observation_scales(cfg)
     return {'rotation': o[ROTATION].reshape(3, 3), 'position': o[POSITION],
             'velocity': o[VELOCITY], 'rates': o[RATES]}
 
@@ -122,6 +131,7 @@ def spec_dict(obs: ObservationConfig, action: ActionConfig) -> dict:
         'observation': list(OBS_NAMES),
         'observation_units': list(OBS_UNITS),
         'observation_high': [float(x) for x in high],
+        'observation_scale': [float(x) for x in observation_scales(obs)],
         'action': list(ACTION_NAMES),
         'residual_lower': [float(x) for x in action.residual_lower],
         'residual_upper': [float(x) for x in action.residual_upper],

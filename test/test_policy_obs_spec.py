@@ -22,7 +22,7 @@ def test_observation_round_trip_recovers_every_part():
     target = np.array([-0.21, 0.0, 0.4])
     obs = obs_spec.build_observation(q, p, v, w, target, OBS)
     assert obs.dtype == np.float32 and obs.shape == (obs_spec.OBS_DIM,) == (18,)
-    parts = obs_spec.split_observation(obs)
+    parts = obs_spec.split_observation(obs, OBS)
     np.testing.assert_allclose(parts['rotation'], quat_to_rot(q), atol=1e-7)
     np.testing.assert_allclose(parts['position'], p - target, atol=1e-7)
     np.testing.assert_allclose(parts['velocity'], v, atol=1e-7)
@@ -76,3 +76,17 @@ def test_spec_dict_carries_version_and_changes_with_the_action_bounds():
     other = replace(ACT, residual_upper=(9.0,) + ACT.residual_upper[1:])
     assert obs_spec.spec_dict(OBS, other) != d
     assert obs_spec.spec_dict(OBS, ACT) == d
+
+
+def test_observation_scales_divide_the_values_and_their_bounds():
+    scaled = replace(OBS, position_scale=0.1, velocity_scale=2.0, rate_scale=10.0)
+    q = euler_to_quat(0.0, 0.1, 0.0)
+    p, v, w = np.array([0.05, 0.0, 0.4]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 5.0, 0.0])
+    obs = obs_spec.build_observation(q, p, v, w, np.array([0.0, 0.0, 0.4]), scaled)
+    assert obs[9] == pytest.approx(0.5) and obs[12] == pytest.approx(0.5)
+    assert obs[16] == pytest.approx(0.5)
+    parts = obs_spec.split_observation(obs, scaled)
+    np.testing.assert_allclose(parts['velocity'], v, atol=1e-6)
+    low, high = obs_spec.observation_bounds(scaled)
+    assert high[9] == pytest.approx(OBS.position_bound / 0.1)
+    assert obs_spec.spec_dict(scaled, ACT) != obs_spec.spec_dict(OBS, ACT)

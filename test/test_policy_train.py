@@ -100,3 +100,18 @@ def test_weights_round_trip_and_metadata_mismatches_are_refused(tmp_path):
     (tmp_path / 'empty').mkdir()
     with pytest.raises(WeightsError, match='missing'):
         load_actor(tmp_path / 'empty', CFG)
+
+
+def test_training_options_symlog_reward_td3_and_action_penalty(pool):
+    cfg = small_config(CFG, algorithm='td3', actor_action_l2=0.5)
+    env = ScaledReward(EscapeEnv(cfg, pool), 0.05, 'symlog')
+    assert env.reward(1e6 - 1.0) == pytest.approx(0.05 * np.log(1e6))
+    assert env.reward(-(np.e - 1.0)) == pytest.approx(-0.05)
+    assert ScaledReward(EscapeEnv(cfg, pool), 0.05).reward(100.0) == pytest.approx(5.0)
+    model = build_model(env, cfg.training, 1000)
+    assert len(model.critic.q_networks) == 2 and model.policy_delay == 2
+    obs = torch.zeros((1, 18))
+    a = torch.full((1, 4), 0.5)
+    with torch.no_grad():
+        plain = model.critic.q_networks[0](torch.cat([obs, a], dim=1))
+        assert float(model.critic.q1_forward(obs, a)) == pytest.approx(float(plain) - 0.5)
