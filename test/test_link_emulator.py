@@ -5,12 +5,14 @@ Known answers: every IMU sample of every tick arrives once, in order, paced to t
 the plant applies the commanded channels while armed; after the last accepted command the
 motors stop more than 50 ms and at most 50 ms + one tick later (robot clock) and the heartbeat
 reports FAILSAFE; commands alone do not restart them; after a disarm they stop at the next
-tick; the echo returns the command stamp.
+tick; the echo returns the command stamp. A cut link (fault injection) sends nothing and acts
+on nothing while the plant and the watchdog run on.
 """
 
 import dataclasses
 import multiprocessing
 import select
+import threading
 import time
 from types import SimpleNamespace
 
@@ -252,3 +254,40 @@ def test_emulator_streams_imu_obeys_commands_and_cuts_on_link_loss(link):
     assert np.percentile(bridge.rtt, 50) < 5_000               # us; measured ~0.3 ms
     assert any(e.motors_on and np.allclose(e.command, HOVER, atol=1e-6) for e in bridge.echoes)
     assert out['counters']['stale'] == 0 and out['counters']['arms'] == 2
+
+
+def test_a_cut_link_sends_nothing_hears_nothing_and_the_watchdog_acts():
+    robot_side = UdpTransport('127.0.0.1', 0, listen=True)
+    bridge = Bridge(open_transport(f'udp://127.0.0.1:{robot_side.local_address[1]}'))
+    emu = build_emulator(FakePlant(), PARAMS, transport=robot_side)
+    stop = threading.Event()
+    runner = threading.Thread(target=emu.run, kwargs={'stop': stop}, daemon=True)
+    try:
+        bridge.send(p.bridge_heartbeat())
+        runner.start()
+        bridge.pump(0.1, HOVER)
+        bridge.send(p.ArmCommand(True))
+        end = time.monotonic() + 5.0          # a loaded machine may take its time
+        while not (bridge.imu and bridge.imu[-1][1].gyro[0] == HOVER[0]):
+            assert time.monotonic() < end, 'the motors never ran'
+            bridge.pump(0.05, HOVER)
+        emu.cut_link(True)
+        bridge.pump(0.02)
+        n_imu, accepted = len(bridge.imu), emu.firmware.counters.accepted
+        bridge.pump(0.2, HOVER)                       # commands into a dead radio
+        assert len(bridge.imu) == n_imu and emu.firmware.counters.accepted == accepted
+        assert emu.firmware.state == FirmwareState.FAILSAFE     # the watchdog cut the motors
+        emu.cut_link(False)
+        n_beats = len(bridge.beats)
+        bridge.pump(PARAMS.link.heartbeat_period * 1.5, HOVER)
+        assert len(bridge.imu) > n_imu + 50 and bridge.imu[-1][1].gyro[0] == 0.0
+        assert len(bridge.beats) > n_beats
+        assert bridge.beats[-1].custom_mode == FirmwareState.FAILSAFE
+    finally:
+        stop.set()
+        runner.join(5.0)
+        robot_side.close()
+        bridge.tx.close()
+    st = emu.stats
+    assert st.link_cuts == 1 and st.cut_frames_out > 150 and st.cut_bytes_in > 0
+    assert emu.firmware.counters.watchdog_cuts == 1
