@@ -32,7 +32,7 @@ from .config import Config, load_config
 from .env import EscapeEnv
 from .hover import HoverPool
 from .train import parse_overrides
-from .weights import configure_torch, load_actor, WeightsError
+from .weights import config_for_weights, configure_torch, load_actor, WeightsError
 
 POLICY = 'policy'
 BASELINE = 'controller'
@@ -242,7 +242,12 @@ def evaluate(config: Config, episodes: int, seed: int, actor: Any | None, baseli
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; return the exit code."""
     try:
-        config = load_config(overrides=parse_overrides(args.overrides))
+        overrides = parse_overrides(args.overrides)
+        config = load_config(overrides=overrides)
+        weights = args.weights or config.evaluation.weights
+        if not args.controller_only:
+            # Fly the weights with the observation/action spec they were trained with.
+            config = config_for_weights(weights, overrides)
     except (ConfigError, ValueError) as exc:
         print(f'flapping-flight evaluate: {exc}', file=sys.stderr)
         return 2
@@ -252,8 +257,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.controller_only:
         configure_torch()
         try:
-            actor, meta = load_actor(args.weights or config.evaluation.weights, config,
-                                     args.allow_params_mismatch)
+            actor, meta = load_actor(weights, config, args.allow_params_mismatch)
         except WeightsError as exc:
             print(f'flapping-flight evaluate: {exc}', file=sys.stderr)
             return 2

@@ -67,18 +67,25 @@ def run(args: argparse.Namespace) -> int:
         print(f'flapping-flight train: {exc}', file=sys.stderr)
         return 2
     from .ddpg import train
-    from .weights import build_meta, save_actor, WEIGHTS_DIR
+    from .weights import build_meta, git_state, params_fingerprint, save_actor, WEIGHTS_DIR
     tc = config.training
     run_id = args.run_id or f'ddpg-s{tc.seed}-{time.strftime("%Y%m%dT%H%M%S", time.gmtime())}'
     out = Path(args.out) / run_id
+    # The actor belongs to the parameter files and code it was trained with: record them now.
+    start = {**params_fingerprint(), 'git': git_state()}
     t0 = time.perf_counter()
     result = train(config, out, progress=not args.no_progress)
     wall = time.perf_counter() - t0
-    command = 'flapping-flight ' + ' '.join(shlex.quote(a) for a in sys.argv[1:]) \
-        if Path(sys.argv[0]).name == 'flapping-flight' else ' '.join(
-            shlex.quote(a) for a in sys.argv)
+    # `flapping-flight ...` and `python -m flapping_flight.cli ...` both leave the subcommand
+    # and its options in argv[1:].
+    command = 'flapping-flight ' + ' '.join(shlex.quote(a) for a in sys.argv[1:])
+    changed = params_fingerprint()['params_hash'] != start['params_hash']
+    if changed:
+        print('flapping-flight train: warning: the parameter files changed during training; '
+              'the weights carry the hash of the start', file=sys.stderr)
     meta = build_meta(config, tc.actor_layers, tc.seed, {
-        'run_id': run_id, 'command': command, 'overrides': overrides,
+        **start, 'params_changed_during_training': changed, 'run_id': run_id,
+        'command': command, 'overrides': overrides,
         'wall_time_s': round(wall, 1), 'timesteps': result.timesteps,
         'episodes': len(result.episodes), 'selected_epoch': result.selected_epoch,
         'epochs': [asdict(e) for e in result.epochs],

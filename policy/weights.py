@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from . import obs_spec
-from .config import Config, PARAM_FILES
+from .config import Config, load_config, PARAM_FILES
 
 WEIGHTS_FORMAT = 'escape-actor-1'
 ACTOR_FILE = 'actor.pt'
@@ -215,6 +215,19 @@ def resolve_weights(name: str | os.PathLike | None) -> Path:
     if not runs:
         raise WeightsError(f'no weights in {WEIGHTS_DIR}; train first (flapping-flight train)')
     return runs[-1]
+
+
+def config_for_weights(folder: str | os.PathLike | None,
+                       overrides: dict[str, Any] | None = None) -> Config:
+    """Return policy.yaml with the ``policy.*`` overrides the weights were trained with.
+
+    A run trained with ``--set policy.action.scaling=...`` (say) has that spec; flying it needs
+    the same spec, so these overrides (stored in ``meta.json``) are applied first, then
+    `overrides`.
+    """
+    meta = read_meta(resolve_weights(folder))
+    trained = {k: v for k, v in (meta.get('overrides') or {}).items() if k.startswith('policy.')}
+    return load_config(overrides={**trained, **(overrides or {})})
 
 
 def load_actor(folder: str | os.PathLike | None, config: Config,

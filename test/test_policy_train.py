@@ -8,7 +8,8 @@ from policy.config import load_config
 from policy.ddpg import actor_of, build_model, ScaledReward, small_config, train
 from policy.env import EscapeEnv
 from policy.hover import HoverPool
-from policy.weights import Actor, build_meta, load_actor, META_FILE, save_actor, WeightsError
+from policy.weights import Actor, build_meta, config_for_weights, load_actor, META_FILE
+from policy.weights import save_actor, WeightsError
 import pytest
 from sim_node.plant import load_plant_config
 import torch
@@ -97,6 +98,17 @@ def test_weights_round_trip_and_metadata_mismatches_are_refused(tmp_path):
         load_actor(folder, other, allow_params_change=True)
     with pytest.raises(WeightsError, match='does not fit'):
         load_actor(tampered(actor_layers=[16, 16]), CFG)
+    # Weights trained with a policy.* override carry it: the loader needs the same spec.
+    zc = load_config(overrides={'policy.action.scaling': 'zero_centered'})
+    special = save_actor(tmp_path / 'zc', actor, build_meta(
+        zc, (32, 32), 0, {'overrides': {'policy.action.scaling': 'zero_centered',
+                                        'training.gamma': 0.9}}))
+    with pytest.raises(WeightsError, match='scaling'):
+        load_actor(special, CFG)
+    fitted = config_for_weights(special)
+    assert fitted.policy.action.scaling == 'zero_centered'
+    assert fitted.training.gamma == CFG.training.gamma
+    load_actor(special, fitted)
     (tmp_path / 'empty').mkdir()
     with pytest.raises(WeightsError, match='missing'):
         load_actor(tmp_path / 'empty', CFG)
