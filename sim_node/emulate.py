@@ -13,8 +13,9 @@ bridge's and the stack's link-loss handling.
 With ``--mocap-topic NAME`` it also stands in for the lab's motion-capture system: a ROS node
 ``mocap_emulator`` publishes the plant's mocap poses (geometry_msgs/PoseStamped, frame world,
 stamped at capture on the system clock, published at their arrival, 25 ms later by default) on
-NAME, which the graph remaps onto ``mocap/pose`` as it would a real driver's topic
-(``flapping-flight launch hardware --remap position_fusion_node:NAME:=mocap/pose``).
+NAME, which the graph connects to ``mocap/pose`` as it would a real driver's topic: remap the
+subscriber (``flapping-flight launch hardware --remap position_fusion_node:mocap/pose:=NAME``)
+or the driver (here simply ``--mocap-topic mocap/pose``).
 """
 
 from __future__ import annotations

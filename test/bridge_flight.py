@@ -3,8 +3,8 @@
 `fly` starts ``flapping-flight emulate-robot`` (the MuJoCo plant in real time behind the
 MAVLink link, and the lab's mocap system publishing on ``mocap_emulator/pose``) and
 ``flapping-flight launch hardware`` (hardware_bridge_node, marg_fusion_node,
-position_fusion_node, controller_node on wall time, with the mocap topic remapped onto
-``mocap/pose`` as for a real driver) over loopback UDP or a serial pseudo-terminal pair (the
+position_fusion_node, controller_node on wall time; the fusion node's ``mocap/pose`` remapped
+onto the mocap topic as for a real driver) over loopback UDP or a serial pseudo-terminal pair (the
 link is cut by the emulator's fault injection, SIGUSR1: the robot's radio dies); a `Monitor`
 node arms the robot, calls ``takeoff`` and watches the mocap poses (the truth on hardware),
 the /diagnostics of the bridge and the controller, and the controller's mode-change log lines.
@@ -263,7 +263,7 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
                             '--domain-id', str(DOMAIN_ID), '--only', *GRAPH_NODES,
                             *(['policy_node'] if escape else []),
                             '--set', f'hardware_bridge_node.bridge.url={bridge_url}',
-                            '--remap', f'position_fusion_node:{MOCAP_TOPIC}:=mocap/pose'], env)
+                            '--remap', f'position_fusion_node:mocap/pose:={MOCAP_TOPIC}'], env)
         processes.append(launcher)
         monitor.watched = list(processes)
         monitor.wait(lambda: monitor.modes and monitor.mocap, START_TIMEOUT,

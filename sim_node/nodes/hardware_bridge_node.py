@@ -19,7 +19,10 @@ Mocap: not served here. An external ROS 2 motion-capture driver publishes the ro
 geometry_msgs/PoseStamped (world frame z up, stamped at capture) and is remapped onto
 ``mocap/pose``, for example
 ``ros2 run vrpn_mocap client_node --ros-args -r /vrpn_mocap/hummingbird/pose:=mocap/pose``
-(or ``mocap4r2``/``motion_capture_tracking`` with the same ``-r`` remap).
+(or ``mocap4r2``/``motion_capture_tracking`` with the same ``-r`` remap), or the subscriber
+is remapped instead: ``flapping-flight launch hardware --remap
+position_fusion_node:mocap/pose:=/vrpn_mocap/hummingbird/pose`` (a remap renames the topic
+of the node it is given to: ``from`` is that node's name, ``to`` the one on the graph).
 
 Safety: a command whose stamp (the data it answers) is older than ``bridge.max_command_age``
 is rejected and counted. When nothing is heard from the robot for ``bridge.link_timeout`` the
