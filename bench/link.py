@@ -1,7 +1,8 @@
 """Benchmark of the robot link: bridge and emulator on UDP loopback; prints ``name: value`` lines.
 
 Three processes, as in a flight: the robot emulator (``flapping-flight emulate-robot``, the
-MuJoCo plant in real time), hardware_bridge_node (run in this process, on its own executor
+MuJoCo plant in real time; at real-time priority when this process may grant it, as the robot
+is a microcontroller of its own), hardware_bridge_node (run in this process, on its own executor
 thread), and a stand-in controller (this script with ``--stand-in``) that subscribes
 ``imu/data_raw`` and answers every second sample with a stamped ``wingbeat_cmd``, as the
 stack's 500 Hz controller does.
@@ -35,6 +36,7 @@ PORT = 14596
 WARMUP_S = 2.0           # s after the link is up before measuring
 MEASURE_S = 10.0         # s of measurement
 WAIT_S = 30.0            # s, bound on any wait
+EMULATOR_RT = 10         # SCHED_FIFO priority of the emulator when permitted (the robot's MCU)
 
 
 def stand_in(duration: float) -> None:
@@ -82,9 +84,12 @@ def main() -> None:
         return
     total = WARMUP_S + args.seconds
     bin_dir = Path(sys.executable).parent
+    probe = subprocess.run([sys.executable, '-c', 'import os; os.sched_setscheduler(0, '
+                            'os.SCHED_FIFO, os.sched_param(1))'], capture_output=True)
+    rt = ['--rt-priority', str(EMULATOR_RT)] if probe.returncode == 0 else []
     emulator = subprocess.Popen(
         [str(bin_dir / 'flapping-flight'), 'emulate-robot', '--url',
-         f'udpin://127.0.0.1:{PORT}', '--duration', str(total + 10.0)],
+         f'udpin://127.0.0.1:{PORT}', '--duration', str(total + 10.0), *rt],
         stdout=subprocess.PIPE, text=True)
     controller = subprocess.Popen([sys.executable, __file__, '--stand-in', str(total)],
                                   stdout=subprocess.PIPE, text=True)
@@ -151,7 +156,8 @@ def main() -> None:
         return float(np.percentile(a, q)) if len(a) else math.nan
 
     sys.stderr.write(
-        f'window {t_stop - t_start:.1f} s, load average {load:.2f}: {len(rtt)} echoes, '
+        f'window {t_stop - t_start:.1f} s, load average {load:.2f}, emulator '
+        f'{"real-time" if rt else "normal"} priority: {len(rtt)} echoes, '
         f'rtt median {pct(rtt, 50):.3f} ms, p99 {pct(rtt, 99):.3f} ms, max {pct(rtt, 100):.3f} '
         f'ms; {len(window)} IMU samples delivered, longest gap {gaps.max():.1f} ms, gaps > '
         f'20 ms: {int(np.sum(gaps > 20.0))}; {forwarded} commands forwarded, {rejected} '
