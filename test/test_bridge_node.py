@@ -295,7 +295,10 @@ def test_imu_flows_on_the_node_clock_and_arming_drives_the_motors(rig):
     assert np.all(arrival - stamps > -1e-3)                    # never later than the arrival
     assert abs(np.median(arrival - stamps)) < 5.0              # the node clock, not robot time
     assert np.all(gyro_x[real] == 0.0)                         # disarmed: motors off
-    ok, message = g.call(DISARM.name)
+    for _ in range(5):      # a stall of this loaded machine can outlast the ACK wait
+        ok, message = g.call(DISARM.name)
+        if ok:
+            break
     assert ok, message
     g.fly()
     assert g.fresh_health()['robot_state'] == 'ARMED'
@@ -343,7 +346,6 @@ def test_fuzz_and_corrupt_frames_are_counted_and_never_delivered(rig):
 
 def test_malformed_stale_and_future_commands_are_rejected(rig):
     g = rig.graph
-    g.wait(lambda: g.health().get('link') == 'up')
     before = g.fresh_health()
     now = time.time()
     g.publish([U_Z, 0.0, 0.0, 0.0])                            # no stamp

@@ -27,12 +27,13 @@ Rules
   nothing was heard for ``link_timeout``; it is UP again at the next good frame (the clock map
   restarts, the robot may have rebooted).
 - Commands (``wingbeat_cmd``: four channels and the stamp of the data they answer) are
-  forwarded only while the link is UP. A command is rejected, counted by reason, when its
-  stamp is more than ``max_command_age`` older than the graph clock (stale) or newer than it
-  (future: another clock), when it is older than the last forwarded one (reordered), or while
-  the link is not UP. A forwarded command leaves as SET_ACTUATOR_CONTROL_TARGET stamped with
-  the bridge's monotonic clock [us], strictly increasing, so the robot's echo gives the round
-  trip time and the robot's own stale rule holds.
+  forwarded only while the link is UP. A command is rejected, counted by the first reason
+  that applies, when its stamp is more than ``max_command_age`` older than the graph clock
+  (stale) or newer than it (future: another clock), when it is older than the last forwarded
+  one (reordered), or while the link is not UP. A forwarded command leaves as
+  SET_ACTUATOR_CONTROL_TARGET stamped with the bridge's monotonic clock [us], strictly
+  increasing, so the robot's echo gives the round trip time and the robot's own stale rule
+  holds.
 - While the link is LOST the bridge goes on delivering samples, marked missing: NaN gyro,
   accelerometer and field, stamped on the robot's sample spacing (the smallest interval seen)
   from the last real sample up to the graph clock (`LinkBridge.fill`). The stack's nodes tick
@@ -374,13 +375,11 @@ class LinkBridge:
         """Check a wingbeat command stamped `stamp` [s, graph clock]; return (frame, reason).
 
         The frame is None when the command is rejected; the reason is '' when forwarded,
-        else one of 'link_down', 'stale', 'future', 'reordered', 'encode'.
+        else the first that applies of 'stale', 'future', 'reordered' (the command's own
+        stamp), 'link_down', 'encode'.
         """
         c = self.counters
         c.commands_in += 1
-        if self.state != LinkState.UP:
-            c.link_down += 1
-            return None, 'link_down'
         age = ros_ns * 1e-9 - stamp
         if age > self.config.max_command_age:
             c.stale += 1
@@ -391,6 +390,9 @@ class LinkBridge:
         if stamp < self.last_stamp:
             c.reordered += 1
             return None, 'reordered'
+        if self.state != LinkState.UP:
+            c.link_down += 1
+            return None, 'link_down'
         wire = max(mono_ns // 1000, self._last_wire_usec + 1)
         try:
             frame = self.encoder.encode(ActuatorCommand(wire, np.asarray(command, dtype=float)))
