@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'bag-info': ('flapping_flight.bag.info', 'list the topics, counts and QoS of a bag'),
     'train': ('policy.train', 'train the escape-maneuver policy (DDPG) and ship its weights'),
     'evaluate': ('policy.evaluate', 'evaluate the escape policy and the controller alone'),
+    'escape-graph': ('policy.nodes.graph_eval',
+                     'fly seeded escapes through the lockstep node graph (true-state judged)'),
     'analyze': ('flapping_flight.bag.analysis', 'Table I, escape metrics, rates, plots of a bag'),
     'launch': ('flapping_flight.bringup', 'start a node graph (sim, hardware) as processes'),
     'trigger': ('flapping_flight.services_cli', 'call escape/trigger (arm the escape maneuver)'),

@@ -20,8 +20,10 @@ per odom tick from t0 to the completion, each equal to the actor's output on tha
 observation (recomputed here), used by the controller at the next tick; no residual wait timed
 out; the maneuver is disarmed on completion; the robot ends near p_T facing 180 deg.
 
-Refused weights: a folder whose spec differs makes policy_node exit with status 2 and a message
-naming the difference.
+Weights: a folder whose spec differs makes policy_node exit with status 2 and a message naming
+the difference; weights trained with a ``policy.*`` override fly with it (the node sets it, as
+``flapping-flight evaluate`` does). Both run beside the flight. The escape-graph summary counts
+and medians are checked on hand-made flights.
 """
 
 from __future__ import annotations
@@ -292,8 +294,13 @@ LABEL = {name: TELEMETRY_LABELS.index(name) for name in (
 TURN_RESIDUAL = (0.0, 0.0, 0.0, 0.05)
 
 
-def _save_actor(folder: Path, spec_change: dict | None = None) -> Path:
-    """Save a small actor with correct metadata (a small residual, obs-dependent)."""
+def _save_actor(folder: Path, spec_change: dict | None = None,
+                overrides: dict | None = None) -> Path:
+    """Save a small actor with correct metadata (a small residual, obs-dependent).
+
+    `overrides`: the policy.yaml overrides it was "trained" with (its spec follows them);
+    `spec_change`: a spec written into its metadata as is (a mismatch).
+    """
     import torch
     from policy.weights import Actor, build_meta, save_actor
     actor = Actor((8,))
@@ -305,7 +312,8 @@ def _save_actor(folder: Path, spec_change: dict | None = None) -> Path:
                 layer.weight.copy_(0.05 * torch.randn(layer.weight.shape, generator=gen))
                 layer.bias.zero_()
         actor.net[-2].bias.copy_(torch.as_tensor(np.arctanh(base_action), dtype=torch.float32))
-    meta = build_meta(CONFIG, (8,), 0, {'run_id': folder.name})
+    config = load_config(overrides=overrides) if overrides else CONFIG
+    meta = build_meta(config, (8,), 0, {'run_id': folder.name, 'overrides': overrides or {}})
     if spec_change:
         meta['obs_spec'].update(spec_change)
     return save_actor(folder, actor, meta)
@@ -389,7 +397,24 @@ def refused(tmp_path_factory) -> tuple[subprocess.Popen, Path]:
 
 
 @pytest.fixture(scope='module')
-def flight(tmp_path_factory, refused) -> _Flight:
+def trained_with_overrides(tmp_path_factory) -> tuple[subprocess.Popen, Path]:
+    """policy_node on weights trained with another action scaling (runs with the flight)."""
+    folder = _save_actor(Path(tmp_path_factory.mktemp('weights')) / 'zero-centered', None,
+                         {'policy.action.scaling': 'zero_centered', 'training.gamma': 1.0})
+    log = folder.parent / 'node.log'
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 2))
+    with open(log, 'w') as out:
+        proc = subprocess.Popen([str(Path(sys.executable).parent / 'policy_node'), '--ros-args',
+                                 '-p', f'weights:={folder}'], env=env, stdout=out,
+                                stderr=subprocess.STDOUT)
+    yield proc, log
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=10.0)
+
+
+@pytest.fixture(scope='module')
+def flight(tmp_path_factory, refused, trained_with_overrides) -> _Flight:
     rec = _Flight()
     rec.weights = _save_actor(Path(tmp_path_factory.mktemp('weights')) / 'test-actor')
     run = _Launch('sim', '--only', *NODES, '--domain-id', str(DOMAIN),
@@ -539,9 +564,45 @@ def test_graph_disarm_on_completion_judged_on_the_estimate(flight: _Flight) -> N
 
 
 @pytest.mark.ros
+def test_weights_fly_with_the_settings_they_were_trained_with(trained_with_overrides) -> None:
+    proc, log = trained_with_overrides
+    end = time.monotonic() + START
+    while 'policy ready' not in log.read_text() and time.monotonic() < end:
+        assert proc.poll() is None, log.read_text()
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=30.0) == 0
+    text = log.read_text()
+    assert ('flying the settings the weights were trained with: '
+            'policy.action.scaling=zero_centered\n') in text, text
+    assert 'policy ready' in text and 'training.gamma' not in text
+
+
+@pytest.mark.ros
 def test_mismatched_weights_exit_naming_the_difference(refused) -> None:
     proc, folder = refused
     _, stderr = proc.communicate(timeout=START)
     assert proc.returncode == 2, stderr
     assert (f'weights refused: {folder}: observation/action spec differs in scaling (weights '
             f"['zero_centered'], running ['affine'])") in stderr, stderr
+
+
+def test_graph_flights_summary_counts_and_medians() -> None:
+    from policy.nodes.graph_eval import _line, summarize
+    nan = math.nan
+    flights = [
+        {'seed': 0, 'success': True, 'reason': '', 'completion_wingbeats': 20.0,
+         'settle_wingbeats': 40.0, 'node_completion_wingbeats': 19.0},
+        {'seed': 1, 'success': False, 'reason': 'never completed', 'completion_wingbeats': None,
+         'settle_wingbeats': None, 'node_completion_wingbeats': nan},
+        {'seed': 2, 'error': 'no converged hover on policy/state in time'},
+        {'seed': 3, 'success': True, 'reason': '', 'completion_wingbeats': 22.0,
+         'settle_wingbeats': 44.0, 'node_completion_wingbeats': 21.5}]
+    s = summarize(flights)
+    assert (s['flights'], s['flown'], s['successes']) == (4, 3, 2)
+    assert s['success_rate'] == pytest.approx(2 / 3)
+    assert s['completion_wingbeats'] == {'median': 21.0, 'q25': 20.5, 'q75': 21.5}
+    assert s['settle_wingbeats']['median'] == 42.0
+    assert s['median_completion_gap_true_minus_estimate'] == pytest.approx(0.75)
+    assert _line(flights[1]).startswith('seed 1: failure (never completed); completion -')
+    assert _line(flights[2]) == 'seed 2: not flown: no converged hover on policy/state in time'

@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import copy
 import math
+from pathlib import Path
+import time
 from typing import Any
 
 from flapping_flight.config import ConfigError, load_params, resolve, unflatten
@@ -54,7 +56,8 @@ from rclpy.node import Node
 from .session import (ControllerSample, EscapeSession, ManeuverOut, NodeConfig, Phase,
                       ResidualOut, SetpointOut)
 from ..config import Config, load_config, NODE, policy_config_from, POLICY_FILE, PolicyConfig
-from ..weights import check_meta, configure_torch, load_actor, resolve_weights, WeightsError
+from ..weights import (check_meta, configure_torch, load_actor, read_meta, resolve_weights,
+                       WeightsError)
 
 POLICY_KEY = 'policy'
 NODE_KEY = 'node'
@@ -98,6 +101,18 @@ def _defaults() -> tuple[dict[str, Any], Config]:
     return section, base
 
 
+def _as_type(kind: Any, value: Any) -> Any:
+    """Return a meta.json value as the ROS parameter type `kind` expects (ints as floats...)."""
+    from rclpy.parameter import Parameter
+    if kind == Parameter.Type.DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == Parameter.Type.DOUBLE_ARRAY and isinstance(value, (list, tuple)):
+        return [float(v) for v in value]
+    if kind == Parameter.Type.INTEGER_ARRAY and isinstance(value, (list, tuple)):
+        return [int(v) for v in value]
+    return value
+
+
 def _labels(msg: Any) -> str:
     dims = msg.layout.dim
     return dims[0].label if dims else ''
@@ -119,12 +134,17 @@ class PolicyNode(Node):
             except Exception as exc:  # rclpy raises several types for a bad override
                 raise ParameterFileError(f'{NODE}: invalid parameter {key!r}: {exc}') from exc
         check_overrides(self, (POLICY_KEY, NODE_KEY))
-        self.add_on_set_parameters_callback(self._guard_params)
         self.exit_code = 0
+        self._infer = {'count': 0, 'total_us': 0.0, 'max_us': 0.0}
+        self.weights_note = ''
+        folder, meta, unavailable = self._find_weights()
+        if meta is not None:
+            self._apply_trained(meta, folder)
+        self.add_on_set_parameters_callback(self._guard_params)
         self.config = Config(policy=self._policy.value, training=base.training,
                              evaluation=base.evaluation, escape=base.escape)
         self.period = stack_period()
-        act, unavailable = self._load_weights()
+        act = None if meta is None else self._load_actor(folder)
         self.session = EscapeSession(self.config.policy, self.config.escape, self._node.value,
                                      self.period, act, unavailable)
         self._diag = Periodic(self._node.value.diagnostics_period)
@@ -152,8 +172,8 @@ class PolicyNode(Node):
         self.get_logger().info(f'policy ready: {self.weights_note}; escape/trigger served')
 
     # ------------------------------------------------------------------ weights
-    def _load_weights(self) -> tuple[Any, str]:
-        """Load and check the actor; return (act, '') or (None, why) when none is shipped."""
+    def _find_weights(self) -> tuple[Path | None, dict[str, Any] | None, str]:
+        """Return (folder, meta, '') of the weights, or (None, None, why) when none is shipped."""
         name = self.get_parameter(WEIGHTS_KEY).value
         try:
             folder = resolve_weights(name)
@@ -162,7 +182,38 @@ class PolicyNode(Node):
                 raise WeightsRefused(f'{NODE}: weights refused: {exc}') from exc
             self.weights_note = f'no weights ({exc}): every trigger is refused'
             self.get_logger().warn(self.weights_note)
-            return None, str(exc)
+            return None, None, str(exc)
+        try:
+            return folder, read_meta(folder), ''
+        except WeightsError as exc:
+            raise WeightsRefused(f'{NODE}: weights refused: {exc}') from exc
+
+    def _apply_trained(self, meta: dict[str, Any], folder: Path) -> None:
+        """Set the ``policy.*`` parameters the weights were trained with (their spec).
+
+        As `policy.weights.config_for_weights` does for ``flapping-flight evaluate``: a run
+        trained with ``--set policy.action.scaling=...`` (say) flies with that setting, whatever
+        the parameter file says; the spec check then runs on the result.
+        """
+        from rclpy.parameter import Parameter
+        trained = {k: v for k, v in (meta.get('overrides') or {}).items()
+                   if k.startswith(POLICY_KEY + '.')}
+        params = []
+        for key, value in sorted(trained.items()):
+            if not self.has_parameter(key):
+                raise WeightsRefused(f'{NODE}: weights refused: {folder} was trained with '
+                                     f'{key}={value!r}, not a parameter of this node')
+            params.append(Parameter(key, value=_as_type(self.get_parameter(key).type_, value)))
+        for param, result in zip(params, self.set_parameters(params)):
+            if not result.successful:
+                raise WeightsRefused(f'{NODE}: weights refused: {folder} was trained with '
+                                     f'{param.name}={param.value!r}: {result.reason}')
+        if params:
+            self.get_logger().info('flying the settings the weights were trained with: '
+                                   + ', '.join(f'{p.name}={p.value}' for p in params))
+
+    def _load_actor(self, folder: Path) -> Any:
+        """Load and check the actor; return the timed act function."""
         try:
             actor, meta = load_actor(folder, self.config, allow_params_change=True)
         except WeightsError as exc:
@@ -182,7 +233,16 @@ class PolicyNode(Node):
         actor.act(np.zeros(len(meta['obs_spec']['observation']), dtype=np.float32))
         self.weights_note = (f'weights {folder} (run {meta.get("run_id", folder.name)}, spec '
                              f'{meta["obs_spec_version"]}, layers {meta["actor_layers"]})')
-        return actor.act, ''
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            start = time.perf_counter()
+            action = actor.act(obs)
+            us = (time.perf_counter() - start) * 1e6
+            self._infer['count'] += 1
+            self._infer['total_us'] += us
+            self._infer['max_us'] = max(self._infer['max_us'], us)
+            return action
+        return act
 
     # --------------------------------------------------------------- parameters
     def _guard_params(self, params: list) -> Any:
@@ -272,7 +332,10 @@ class PolicyNode(Node):
         future.add_done_callback(lambda f, a=active: self._on_reply(a, f))
 
     def _status_values(self) -> dict[str, Any]:
-        return dict(self.session.state(), weights=self.weights_note)
+        n = self._infer['count']
+        return dict(self.session.state(), weights=self.weights_note,
+                    infer_mean_us=self._infer['total_us'] / n if n else math.nan,
+                    infer_max_us=self._infer['max_us'] if n else math.nan)
 
     def _publish_state(self) -> None:
         s = self.session

@@ -155,6 +155,11 @@ def tilt_of(quat: Sequence[float]) -> float:
     return math.acos(max(-1.0, min(1.0, r33)))
 
 
+def _stamp_text(t: float) -> str:
+    """Return a stamp [s] as text at its full nanosecond resolution ('nan' when unset)."""
+    return 'nan' if math.isnan(t) else f'{t:.9f}'
+
+
 def _finite(*arrays: Sequence[float]) -> bool:
     return all(math.isfinite(float(v)) for a in arrays for v in a)
 
@@ -237,10 +242,10 @@ class EscapeSession:
         return {
             'phase': self.phase.value, 'armed': self.armed, 'reason': self.reason,
             'result': self.result, 'hover_converged': self.converged,
-            't_request': self.t_request, 't0': self.t0, 't_completion': self.t_complete,
-            'completion_time': done,
+            't_request': _stamp_text(self.t_request), 't0': _stamp_text(self.t0),
+            't_completion': _stamp_text(self.t_complete), 'completion_time': done,
             'completion_wingbeats': done * self.escape.wingbeat_frequency,
-            't_release': self.t_release,
+            't_release': _stamp_text(self.t_release),
             'setpoint_lag_ticks': (math.nan if math.isnan(self.t_setpoint) else
                                    (ns(self.t_setpoint) - self._t0_ns - ns(self.period))
                                    / ns(self.period)),
