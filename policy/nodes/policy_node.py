@@ -5,6 +5,9 @@ takes the newest shipped run), checked by `policy.weights.load_actor` against th
 observation/action spec: a mismatch ends the process with status 2 and a message naming what
 differs, and so does a ``weights`` that does not exist. Weights trained on other parameter
 files load with a warning when ``allow_params_change`` (else they are refused the same way).
+Weights trained with ``policy.*`` overrides (meta.json ``overrides``: another action scaling,
+observation scales...) fly with them: the node sets those parameters at start and logs them, as
+`policy.weights.config_for_weights` does for ``flapping-flight evaluate``.
 With no weights given and none shipped the node runs on and refuses every trigger, naming why.
 Torch runs on one thread (`policy.weights.configure_torch`).
 
