@@ -32,8 +32,12 @@ VEHICLE_FILE = 'vehicle'
 ANALYSIS_FILE = 'analysis'
 NODE = 'policy_node'
 TRAINING_SECTION = 'policy_training'
-#: Parameter files whose bytes the weights' params hash covers.
-PARAM_FILES = ('vehicle', 'sim', 'stack', 'analysis', 'policy')
+#: Parameter files whose bytes the weights' params hash covers: the plant, the flight stack and
+#: the task thresholds the actor was trained against. policy.yaml itself is recorded, not checked:
+#: its observation/action spec is compared entry by entry, and its training, evaluation and node
+#: settings do not change what a trained actor does.
+PARAM_FILES = ('vehicle', 'sim', 'stack', 'analysis')
+RECORDED_FILES = PARAM_FILES + ('policy',)
 
 
 @dataclass(frozen=True, slots=True)

@@ -117,11 +117,11 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
             'terminations': terms}
 
 
-def _fmt(s: dict[str, Any]) -> str:
+def _fmt(s: dict[str, Any], scale: float = 1.0) -> str:
     if not s['n']:
         return 'none'
-    return (f'{s["median"]:5.1f} [{s["p25"]:5.1f}, {s["p75"]:5.1f}] '
-            f'{s["min"]:5.1f}-{s["max"]:5.1f} (n={s["n"]})')
+    m, lo, hi, a, b = (scale * s[k] for k in ('median', 'p25', 'p75', 'min', 'max'))
+    return f'{m:5.1f} [{lo:5.1f}, {hi:5.1f}] {a:5.1f}-{b:5.1f} (n={s["n"]})'
 
 
 def report_text(summary: dict[str, Any]) -> str:
@@ -144,7 +144,7 @@ def report_text(summary: dict[str, Any]) -> str:
         if s is None:
             continue
         sat = s['yaw_saturation']
-        lines.append(f'  {name}: hold max distance {_fmt(s["hold_max_distance"])} m; yaw '
+        lines.append(f'  {name}: hold max distance {_fmt(s["hold_max_distance"], 1e3)} mm; yaw '
                      f'command saturated {"-" if sat is None else f"{100 * sat:.0f}%"} of the '
                      f'turn; contact {s["ground_contact"]}; ends {s["terminations"]}')
     if summary.get('speedup') is not None:

@@ -3,7 +3,8 @@
 A weights folder (``policy/weights/<run_id>/``) holds ``actor.pt`` (the state dict of `Actor`,
 loaded with ``torch.load(weights_only=True)``) and ``meta.json``: the observation/action spec
 (`policy.obs_spec.spec_dict`, with its version), the actor's layer widths, the params hash of
-`policy.config.PARAM_FILES` (`flapping_flight.config.params_hash`) and each file's own hash, the
+`policy.config.PARAM_FILES` (`flapping_flight.config.params_hash`: vehicle, sim, stack and
+analysis yaml) and the hash of each of those and of policy.yaml, the
 git commit, library versions, seed, the full training config, the command that made it and its
 wall time. `load_actor` refuses a folder whose spec differs from the running one, and (unless
 told to allow it) one trained on other parameter files, naming what differs.
@@ -29,7 +30,7 @@ import torch
 from torch import nn
 
 from . import obs_spec
-from .config import Config, load_config, PARAM_FILES
+from .config import Config, load_config, PARAM_FILES, RECORDED_FILES
 
 WEIGHTS_FORMAT = 'escape-actor-1'
 ACTOR_FILE = 'actor.pt'
@@ -111,9 +112,9 @@ def library_versions() -> dict[str, str]:
 
 
 def params_fingerprint() -> dict[str, Any]:
-    """Return the params hash over `PARAM_FILES` and each file's own hash."""
+    """Return the params hash over `PARAM_FILES` and each recorded file's own hash."""
     return {'params_hash': params_hash(*PARAM_FILES),
-            'params_files': {name: params_hash(name) for name in PARAM_FILES}}
+            'params_files': {name: params_hash(name) for name in RECORDED_FILES}}
 
 
 def build_meta(config: Config, layers: tuple[int, ...], seed: int,

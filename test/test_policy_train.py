@@ -89,9 +89,11 @@ def test_weights_round_trip_and_metadata_mismatches_are_refused(tmp_path):
 
     with pytest.raises(WeightsError, match='observation spec'):
         load_actor(tampered(obs_spec_version='escape-obs-0'), CFG)
-    with pytest.raises(WeightsError, match='params hash.*policy'):
+    with pytest.raises(WeightsError, match='params hash.*stack'):
         load_actor(tampered(params_hash='0' * 16,
-                            params_files={**meta['params_files'], 'policy': 'x'}), CFG)
+                            params_files={**meta['params_files'], 'stack': 'x'}), CFG)
+    # policy.yaml is recorded, not checked (its spec is compared entry by entry).
+    load_actor(tampered(params_files={**meta['params_files'], 'policy': 'x'}), CFG)
     load_actor(tampered(params_hash='0' * 16), CFG, allow_params_change=True)
     other = load_config(overrides={'policy.action.residual_upper': [9.0, 3.0, 3.5, 0.15]})
     with pytest.raises(WeightsError, match='residual_upper'):
