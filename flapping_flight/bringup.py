@@ -958,3 +958,29 @@ def run(args: argparse.Namespace) -> int:
         env['RCUTILS_COLORIZED_OUTPUT'] = '1'
     launcher = Launcher(launches, executables, graph.shutdown, env=env)
     return launcher.run()
+
+
+def launch_description(graph: str) -> Any:
+    """Return the ``ros2 launch`` description of a graph (the launch files' whole body).
+
+    The declared arguments are `LAUNCH_ARGUMENTS`; an OpaqueFunction maps `launch_nodes` onto
+    ``launch_ros.actions.Node`` at launch time, a required node's exit shutting the launch down.
+    ``launch`` and ``launch_ros`` are imported here: they exist only on a full ROS 2 install.
+    """
+    from launch import LaunchDescription
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+    from launch_ros.actions import Node
+
+    def nodes(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
+        values = {name: context.launch_configurations.get(name, default)
+                  for name, (default, _) in LAUNCH_ARGUMENTS.items()}
+        actions = []
+        for kw in launch_nodes(graph, values):
+            if kw.pop('required'):
+                kw['on_exit'] = Shutdown(reason=f'required node {kw["name"]} exited')
+            actions.append(Node(**kw))
+        return actions
+
+    arguments = [DeclareLaunchArgument(name, default_value=default, description=text)
+                 for name, (default, text) in LAUNCH_ARGUMENTS.items()]
+    return LaunchDescription(arguments + [OpaqueFunction(function=nodes)])
