@@ -99,8 +99,14 @@ controller_node:
           theta_max: [0.018, 1.0, 0.049]        # kg, -, N
           r33_floor: 0.05                   # -; |R33| floor in u_z = .../(R33 K_Fz) (ours; > 87 deg)
         lateral:                            # MODEL.md 8.4; gains on (e_a, e_v, e_p)
-          jerk_gains_x: [20.0, 40.0, 120.0]   # 1/s, 1/s^2, 1/s^3 ("pitch" gains)
-          jerk_gains_y: [10.0, 40.0, 100.0]   # 1/s, 1/s^2, 1/s^3 ("roll" gains)
+          # Ours: (s + a)^3 = s^3 + 3a s^2 + 3a^2 s + a^3, a = 5 (x) and 6 (y) rad/s. The
+          # authors' x gains [20, 40, 120] place a pole pair at -0.7 +- 2.4j (zeta 0.28) and y's
+          # [10, 40, 100] at -1.9 +- 4.0j (zeta 0.48): on the escape's 0.21 m setpoint jump x
+          # overshot by ~100 mm and y drifted 50-120 mm, and no controller-alone escape held
+          # the 70 mm ball (0/12 with the anti-windup clip below, vs 22/24 with these; sweep
+          # of a = 4-8 in the issue 6 report; x slower than y so the turn ends first).
+          jerk_gains_x: [15.0, 75.0, 125.0]   # 1/s, 1/s^2, 1/s^3 ("pitch" gains)
+          jerk_gains_y: [18.0, 108.0, 216.0]  # 1/s, 1/s^2, 1/s^3 ("roll" gains)
           jerk_gains_z: [2.0, 4.0, 10.0]      # not Hurwitz (B11); z is held by the altitude ARC
           thrust_floor: 0.01                # N; B10 floor of F_z in m / F_z (~8 % of hover thrust)
           blind_level_gain: 5.0             # 1/s; levelling when flying without position (ours)
@@ -124,6 +130,13 @@ controller_node:
           d_initial: [0.0, 0.0, 0.0]                       # N m; disturbances d
           d_min: [-0.5e-3, -0.25e-3, -0.02e-3]             # N m
           d_max: [0.5e-3, 0.25e-3, 0.02e-3]                # N m
+          # Ours: the sliding variable entering theta_dot = Gamma phi s is clipped to this, so a
+          # large deliberate error does not wind the trims up. The 180 deg escape turn holds
+          # s_yaw ~ lambda_psi e_psi ~ 1250 rad/s for 0.4 s, which without the clip drives
+          # tau_z0 to its bound and leaves the heading 10-35 deg past the target for seconds.
+          # Yaw: lambda_psi x 15 deg. (A freeze while the output is clipped instead biased the
+          # pitch trim of vehicles whose V_0 trim sits near its clip: 20-80 mm hover offsets.)
+          adaptation_s_limit: [1000.0, 1000.0, 105.0]        # rad/s
         residual:                           # MODEL.md 9.2: clip of ARC + residual
           lower: [0.0, -3.0, -3.5, -0.15]   # V, V, V, -
           upper: [18.0, 3.0, 3.5, 0.15]     # V, V, V, -

@@ -315,11 +315,14 @@ class Arc:
         att_c = c.attitude
         tau, dist = self.tau_hat, self.d_hat
         out = [u_z, 0.0, 0.0, 0.0]
+        s_limit = att_c.adaptation_s_limit
         for i in range(3):
             s = s_att[i]
             cmd = (-(tau[i] + dist[i] + model[i]) - g.k_total[i] * s) / fm.k_t[i]
             j = i + 1
             out[j] = hi[j] if cmd > hi[j] else lo[j] if cmd < lo[j] else cmd
+            lim = s_limit[i]
+            s = lim if s > lim else -lim if s < -lim else s
             tau[i] = _project(tau[i], g.gamma_tau[i] * s, att_c.tau_min[i], att_c.tau_max[i],
                               dt)
             dist[i] = _project(dist[i], g.gamma_d[i] * s, att_c.d_min[i], att_c.d_max[i], dt)

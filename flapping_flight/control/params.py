@@ -102,6 +102,8 @@ class AttitudeConfig:
     d_initial: Vec3 = spec('N m', 'initial disturbances')
     d_min: Vec3 = spec('N m', 'disturbance lower bounds')
     d_max: Vec3 = spec('N m', 'disturbance upper bounds')
+    adaptation_s_limit: Vec3 = spec('rad/s', '|s| entering the trim adaptation is clipped here',
+                                    lo=1e-9)
 
 
 @dataclass(frozen=True, slots=True)

@@ -280,6 +280,7 @@ class MargFilter:
         self._fast_until = -math.inf
         self._fast_at_start = quat is not None
         self._large_since: float | None = None
+        self._bias_hold = [False, False]    # tilt, heading: bias learning paused (large error)
         self.rejected = dict.fromkeys(REJECT_REASONS, 0)
         self._last = self._estimate(0.0, False)
 
@@ -503,11 +504,23 @@ class MargFilter:
             # accelerometer) moves the bias at most as fast as an error of bias_clip_error, and
             # an unlearned bias whose equilibrium error |rate error| / gain exceeds the clip
             # is still learned (a hard freeze above it trapped such runs for good).
+            # An error above large_error_threshold is not a bias (one within gyro_bias_limit
+            # holds at most limit / gain of it): a wrong initial estimate or a knock. The
+            # proportional term alone takes it out; the bias integrator waits until the error
+            # is first back under bias_clip_error (the fast gains guarantee that: limit /
+            # fast gain < clip). Integrating the decay wound the bias up by ~0.05 rad/s, 3-4
+            # deg of heading error for the rest of the flight.
             clip = cfg.bias_clip_error
+            large = cfg.large_error_threshold
+            hold = self._bias_hold
+            if tilt_ok:
+                hold[0] = tilt_err > large or (hold[0] and tilt_err > clip)
+            if head_ok:
+                hold[1] = head_err > large or (hold[1] and head_err > clip)
             bt = kit * dt * (min(1.0, clip / tilt_err) if tilt_err > 0.0 else 1.0) \
-                if tilt_ok else 0.0
+                if tilt_ok and not hold[0] else 0.0
             bh = kih * dt * (min(1.0, clip / head_err) if head_err > 0.0 else 1.0) \
-                if head_ok else 0.0
+                if head_ok and not hold[1] else 0.0
             if bt != 0.0 or bh != 0.0:
                 dbx, dby, dbz = _rotate(w, -x, -y, -z, bt * e_tx, bt * e_ty, bh * e_h)
                 lim = cfg.gyro_bias_limit
