@@ -28,6 +28,12 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(VPY) -m pytest $(PYTEST_ARGS)
 
+# The main job (issue 9): graph up in lockstep with the recorder, takeoff, hover, escape/trigger,
+# landing, analysis. DEMO_ARGS passes options (--realtime, --seed N, --out DIR, --skip-analysis).
+DEMO_ARGS ?=
+demo: $(STAMP)
+	$(VENV)/bin/flapping-flight demo $(DEMO_ARGS)
+
 lint: $(STAMP)
 	$(VPY) -m pytest test/test_lint.py
 

@@ -12,6 +12,8 @@ import importlib
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
+    'demo': ('flapping_flight.demo', 'fly the simulated escape through the ROS graph, record, '
+             'analyse (make demo)'),
     'identify': ('sim_node.identify', 'identify the force map in simulation (torso held)'),
     'fly': ('flapping_flight.fly', 'fly hover, figure8 or step in the ROS-free closed loop'),
     'play': ('flapping_flight.nodes.player', 'replay a bag with its recorded timing and /clock'),

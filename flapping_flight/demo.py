@@ -39,6 +39,9 @@ class DemoConfig:
     hover_before_trigger: float = spec('s', 'sim time hovering before the trigger', lo=0.0)
     hover_after_escape: float = spec('s', 'sim time hovering at the new point', lo=0.0)
     escape_timeout: float = spec('s', 'sim time the escape may take', lo=0.1)
+    trigger_timeout: float = spec('s', 'sim time escape/trigger is retried while refused',
+                                  lo=0.0)
+    trigger_retry: float = spec('s', 'sim time between two trigger calls', lo=0.01)
     takeoff_timeout: float = spec('s', 'sim time from takeoff to hover', lo=0.1)
     land_timeout: float = spec('s', 'sim time from the land call to motors off', lo=0.1)
     startup_timeout: float = spec('s', 'wall time for the graph to come up', lo=1.0)
@@ -203,10 +206,20 @@ def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
         t_hover = client.sim_time
         _wait(client, cfg, 'hover', lambda: client.sim_time - t_hover >= cfg.hover_before_trigger,
               cfg.hover_before_trigger + 5.0)
-        ok, message = client.call('escape/trigger')
-        _say(f'escape/trigger: {message}')
-        if not ok:
-            raise DemoError(f'escape refused: {message}')
+        # The policy arms only from a stable hover (its own check on the fused estimate);
+        # while it refuses, keep hovering and ask again, as a user would.
+        t_ask = client.sim_time
+        while True:
+            ok, message = client.call('escape/trigger')
+            _say(f'escape/trigger: {message}')
+            if ok:
+                break
+            if client.sim_time - t_ask > cfg.trigger_timeout:
+                raise DemoError(f'escape refused for {cfg.trigger_timeout:.1f} s of sim time: '
+                                f'{message}')
+            t_retry = client.sim_time
+            _wait(client, cfg, 'hover before the trigger',
+                  lambda: client.sim_time - t_retry >= cfg.trigger_retry, cfg.trigger_retry + 5.0)
         t0 = client.sim_time
         _wait(client, cfg, 'escape', lambda: client.value('maneuver') == 0.0
               and client.sim_time - t0 > 0.1, cfg.escape_timeout)

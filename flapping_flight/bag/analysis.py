@@ -403,6 +403,13 @@ def evaluate_maneuvers(flight: Flight, triggers: Sequence[Trigger],
             ref = None if ctrl is None else ctrl.stack('ref_x', 'ref_y', 'ref_z')
             ref_yaw = None if ctrl is None else ctrl.get('ref_yaw')
             t_end = min(trig.t0 + escape_cfg.settle_window, t_next)
+            mode = None if ctrl is None else ctrl.get('mode')
+            if mode is not None:
+                # The target is where the reference ends up while the robot still hovers or
+                # tracks: a landing (or failsafe) later in the window moves the reference away.
+                after = (ctrl.t >= trig.t0) & ~np.isin(mode, (MODE_HOVER, MODE_TRACK))
+                if after.any():
+                    t_end = min(t_end, float(ctrl.t[np.argmax(after)]))
             i = -1 if ctrl is None else int(np.searchsorted(ctrl.t, t_end, side='left')) - 1
             if ref is None or ref_yaw is None or i < 0:
                 notes.append(f'maneuver at t = {trig.t0:.3f} s: no setpoint and no controller '
