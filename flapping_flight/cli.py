@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'fly': ('flapping_flight.fly', 'fly hover, figure8 or step in the ROS-free closed loop'),
     'play': ('flapping_flight.nodes.player', 'replay a bag with its recorded timing and /clock'),
     'bag-info': ('flapping_flight.bag.info', 'list the topics, counts and QoS of a bag'),
+    'bag-cut': ('flapping_flight.bag.cut', 'copy a time window and topic selection of a bag'),
     'train': ('policy.train', 'train the escape-maneuver policy (DDPG) and ship its weights'),
     'evaluate': ('policy.evaluate', 'evaluate the escape policy and the controller alone'),
     'escape-graph': ('policy.nodes.graph_eval',

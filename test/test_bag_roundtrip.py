@@ -322,3 +322,36 @@ def test_reader_imports_no_rclpy(flight):
                               text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ['2000', '2']
+
+
+def test_bag_cut_copies_the_window_byte_for_byte_with_types_and_qos(flight, tmp_path):
+    from flapping_flight.bag.cut import cut_bag
+    from flapping_flight.bag.reader import BagError
+    out = tmp_path / 'cut.mcap'
+    # 0.5-1.0 s after the first message (the latched pose at t0): IMU i = 499..999.
+    res = cut_bag(flight['path'], out, start=0.5, end=1.0, exclude='_service_event$',
+                  writer_config=writer_config())
+    lo, hi = flight['t0'] + 500_000_000, flight['t0'] + 1_000_000_000
+    with BagReader(flight['path']) as src:
+        want = [(m.topic, m.log_time_ns, m.publish_time_ns, m.data) for m in src.messages()
+                if lo <= m.log_time_ns <= hi and not m.topic.endswith('_service_event')]
+        src_topics = src.topics
+    with BagReader(out) as bag:
+        got = [(m.topic, m.log_time_ns, m.publish_time_ns, m.data) for m in bag.messages()]
+        assert got == want
+        assert res.messages == len(want) == 501 + 250 + 250   # IMU 1 kHz, the others 500 Hz
+        assert '/takeoff/_service_event' not in bag.topics
+        for name, info in bag.topics.items():
+            assert info.type_name == src_topics[name].type_name
+            assert info.offered_qos == src_topics[name].offered_qos
+            assert info.definition == src_topics[name].definition
+    # An independent reader decodes the cut.
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        assert sum(1 for _ in reader.messages()) == len(want)
+    with pytest.raises(BagError, match='already exists'):
+        cut_bag(flight['path'], out)
+    with pytest.raises(BagError, match='no topic /nope'):
+        cut_bag(flight['path'], tmp_path / 'x.mcap', topics=['/nope'])
+    with pytest.raises(BagError, match='no message'):
+        cut_bag(flight['path'], tmp_path / 'y.mcap', start=100.0)
