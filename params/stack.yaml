@@ -117,7 +117,9 @@ controller_node:
           # is 1.2x (roll), 1.8x (pitch), 1.7x (yaw) the force map's (MODEL.md 12.2) and the
           # command acts two ticks late (pipelined graph); with the authors' values the roll
           # loop limit-cycles at 12 Hz (delta_v std 1.7 V of the 2 V clip) and yaw at 22 Hz.
-          k_s1_per_gain: [0.35, 0.45, 0.0005]  # V s/rad, V s/rad, s/rad; k_s1 = this * K_T
+          # Yaw 0.0002: with the yaw trim range doubled below, h_yaw (and u_s2's gain) grows,
+          # so k_s1 drops to keep the yaw loop gain k_s1 + h^2 / (4 eps) at 1.4e-6 N m s.
+          k_s1_per_gain: [0.35, 0.45, 0.0002]  # V s/rad, V s/rad, s/rad; k_s1 = this * K_T
           eps: [0.1, 0.1, 0.1]              # -
           h_margin: 0.2e-3                  # N m; h = (tau span) + (d span) + this
           k_eq: [0.05, 0.05, 0.001]         # -; k_i = k_eq^2 / (4 zeta^2)
@@ -125,8 +127,11 @@ controller_node:
           w_tau: [1.4e-3, 0.5e-3, 0.3e-3]   # N m; gamma = k_i / (W_tau^2 + W_d^2)
           w_d: [1.0e-3, 0.5e-3, 0.04e-3]    # N m
           tau_initial: [0.0, 0.0, 0.0]      # N m; torque trims tau_0: this plant's nominal ~0 (MODEL.md 12.2; Flappy: -0.2788e-3, 0.1009e-3, 0.099e-3, the real robot)
-          tau_min: [-0.7e-3, -0.25e-3, -0.1e-3]            # N m
-          tau_max: [0.7e-3, 0.25e-3, 0.1e-3]               # N m
+          # Yaw +-0.2e-3 (the authors': +-0.1e-3): the randomized rotate limits (MODEL.md 10)
+          # need up to ~0.1 of split cycle of yaw trim; with +-0.1e-3 (0.054) one vehicle in
+          # four never held its heading within 15 deg, and was rejected before the escape.
+          tau_min: [-0.7e-3, -0.25e-3, -0.2e-3]            # N m
+          tau_max: [0.7e-3, 0.25e-3, 0.2e-3]               # N m
           d_initial: [0.0, 0.0, 0.0]                       # N m; disturbances d
           d_min: [-0.5e-3, -0.25e-3, -0.02e-3]             # N m
           d_max: [0.5e-3, 0.25e-3, 0.02e-3]                # N m

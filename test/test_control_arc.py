@@ -17,8 +17,12 @@ DT = 0.002
 L = {k: i for i, k in enumerate(TELEMETRY_LABELS)}
 # The authors' torque-loop gains and initial trims (MODEL.md 8.4), where stack.yaml retunes them
 # for the MuJoCo plant: the known answers of the tables are checked with the authors' values.
+# The authors' attitude loops (MODEL.md 8.4 table): their k_s1, trims and yaw trim range, and
+# no clip of s in the adaptation law.
 FLAPPY = dataclasses.replace(CFG, attitude=dataclasses.replace(
-    CFG.attitude, k_s1_per_gain=(0.7, 0.9, 0.001), tau_initial=(-0.2788e-3, 0.1009e-3, 0.099e-3)))
+    CFG.attitude, k_s1_per_gain=(0.7, 0.9, 0.001), tau_initial=(-0.2788e-3, 0.1009e-3, 0.099e-3),
+    tau_min=(-0.7e-3, -0.25e-3, -0.1e-3), tau_max=(0.7e-3, 0.25e-3, 0.1e-3),
+    adaptation_s_limit=(1e12, 1e12, 1e12)))
 
 
 def _options(**kw):
@@ -215,3 +219,20 @@ def test_projection_keeps_estimates_in_bounds():
     assert arc.tau_hat == list(t.tau_max) and arc.d_hat[:2] == list(t.d_max[:2])
     # Yaw disturbance gain is tiny (8.7e-9): it only creeps toward its bound.
     assert 0.0 < arc.d_hat[2] < t.d_max[2]
+
+
+def test_trim_adaptation_sees_s_clipped_so_a_deliberate_turn_does_not_wind_it_up():
+    # A held 90 deg heading error (the escape's turn): s_yaw = r + lambda_psi e ~ 630 rad/s.
+    lim = CFG.attitude.adaptation_s_limit[2]
+    g = derive_gains(CFG)
+    est = _est(rpy=(0.0, 0.0, math.pi / 2))
+    arc, free = Arc(CFG), Arc(dataclasses.replace(CFG, attitude=dataclasses.replace(
+        CFG.attitude, adaptation_s_limit=(1e12, 1e12, 1e12))))
+    for k in range(200):                                   # 0.4 s
+        _, tel = arc.step(k * DT, est, HOVER, DT)
+        free.step(k * DT, est, HOVER, DT)
+    assert tel[L['s_yaw']] > 5 * lim
+    # Clipped: tau_z0 moved at most Gamma lim per second; unclipped it ran ~6x further.
+    moved = arc.tau_hat[2] - CFG.attitude.tau_initial[2]
+    assert moved == pytest.approx(g.gamma_tau[2] * lim * 200 * DT, rel=0.05)
+    assert free.tau_hat[2] - CFG.attitude.tau_initial[2] > 5 * moved
