@@ -37,7 +37,7 @@ def hovering(seed: int, settle: float = 4.5, hold: float = 1.5) -> ClosedLoop:
 @pytest.mark.xfail(strict=True, reason='issue 4 target not met: the dead-reckoned position '
                    'drifts within the 0.5 s (the aliased wingbeat in the 1 kHz accelerometer); '
                    'over seeds 1-6 the largest deviation is 77-231 mm with the (s + a)^3 lateral '
-                   'gains and 57-241 mm with the authors\' (this seed passed with those by luck)')
+                   'gains and 57-241 mm with the authors (this seed passed with those by luck)')
 def test_half_second_mocap_dropout_keeps_the_robot_within_a_wing_length():
     loop = hovering(4, hold=3.0)
     t0 = loop.t + 0.1

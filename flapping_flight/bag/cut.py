@@ -1,4 +1,4 @@
-"""``flapping-flight bag-cut IN OUT``: copy a time window and a topic selection of a bag (ROS-free).
+"""``flapping-flight bag-cut IN OUT``: copy a time window and topic selection of a bag (ROS-free).
 
 The messages are copied byte for byte (CDR as recorded, log and publish times kept) with each
 topic's type, definition, type hash and recorded QoS, into a new MCAP bag written by
