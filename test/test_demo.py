@@ -60,5 +60,7 @@ def test_shortened_demo_flies_the_escape_and_leaves_bag_report_and_plots(tmp_pat
     result = json.loads((analysis / 'analysis.json').read_text())
     (maneuver,) = result['maneuvers']
     assert maneuver['success'], maneuver['reason']
+    assert 'setpoint jump' in maneuver['trigger'] and maneuver['target_source'] == 'setpoint'
+    assert result['missing_topics'] == {}
     assert maneuver['settle_wingbeats'] is not None
     assert result['tracking_table'] is not None

@@ -50,6 +50,10 @@ _NS = 1_000_000_000
 
 PathLike = str | os.PathLike
 
+#: The graph topics the analysis reads: interfaces.TOPICS plus the escape's setpoint/jump (an
+#: optional topic, so a bag without it is not reported as lacking it).
+ANALYZED = ifc.TOPICS + (ifc.SETPOINT_JUMP,)
+
 #: What each graph topic is used for, reported when a bag lacks it.
 NEEDS: dict[str, str] = {
     ifc.GROUND_TRUTH.name: 'the true state (Table I, escape metrics, kinematics); mocap/pose '
@@ -57,7 +61,8 @@ NEEDS: dict[str, str] = {
     ifc.MOCAP_POSE.name: 'the true state of a real-robot bag (when sim/ground_truth is absent)',
     ifc.CONTROLLER_STATE.name: 'Table I (reference and mode), maneuver flags, the adapted '
                                'parameters plot',
-    ifc.SETPOINT.name: 'setpoint jumps as maneuver triggers and escape targets',
+    ifc.SETPOINT.name: 'setpoint jumps as maneuver triggers and escape targets (setpoint/jump '
+                       'serves too)',
     ifc.WING_STATE.name: 'the wing stroke and rotation plot',
 }
 
@@ -556,7 +561,7 @@ def resolve_topics(bag_topics: Sequence[str], namespace: str = ''
     present = set(bag_topics)
     out: dict[str, str] = {}
     notes: list[str] = []
-    for topic in ifc.TOPICS:
+    for topic in ANALYZED:
         if topic.name.startswith('/'):
             if topic.name in present:
                 out[topic.name] = topic.name
@@ -691,7 +696,7 @@ def _analyze(reader: BagReader, cfg: AnalysisConfig, ecfg: esc.EscapeConfig, nam
     resolved, res_notes = resolve_topics(list(infos), namespace)
     notes += res_notes
     mistyped = {}
-    for topic in ifc.TOPICS:
+    for topic in ANALYZED:
         name = resolved.get(topic.name)
         if name is not None and infos[name].type_name != topic.type_name:
             mistyped[topic.name] = infos[name].type_name
@@ -722,20 +727,26 @@ def _analyze(reader: BagReader, cfg: AnalysisConfig, ecfg: esc.EscapeConfig, nam
     ctrl_arr = by_graph.get(ifc.CONTROLLER_STATE.name)
     if ctrl_arr is not None:
         flight.controller = _read_controller(ctrl_arr, labels.get(ctrl_name), notes)
-    sp = by_graph.get(ifc.SETPOINT.name)
-    if sp is not None and len(sp) and sp.header_stamp_ns is not None:
+    # Setpoints: the user's setpoint topic and the policy's setpoint/jump (the escape's p_T),
+    # merged in stamp order.
+    stamps_ns, positions, quats = [], [], []
+    for topic in (ifc.SETPOINT, ifc.SETPOINT_JUMP):
+        sp = by_graph.get(topic.name)
+        if sp is None or not len(sp) or sp.header_stamp_ns is None:
+            continue
         if np.any(sp.header_stamp_ns == 0):
-            notes.append('setpoint messages with a zero stamp were left out (no time to place '
-                         'them at)')
+            notes.append(f'{topic.name} messages with a zero stamp were left out (no time to '
+                         'place them at)')
         keep = np.flatnonzero(sp.header_stamp_ns != 0)
-        keep = keep[np.argsort(sp.header_stamp_ns[keep], kind='stable')]
-        if keep.size:
-            f = sp.fields
-            quat = np.stack([f['pose.orientation.' + a][keep] for a in 'wxyz'], axis=1)
-            flight.setpoints = SetpointSeries(
-                seconds(sp.header_stamp_ns[keep]),
-                np.stack([f['pose.position.' + a][keep] for a in 'xyz'], axis=1),
-                quats_to_euler(quat)[:, 2])
+        f = sp.fields
+        stamps_ns.append(sp.header_stamp_ns[keep])
+        positions.append(np.stack([f['pose.position.' + a][keep] for a in 'xyz'], axis=1))
+        quats.append(np.stack([f['pose.orientation.' + a][keep] for a in 'wxyz'], axis=1))
+    if stamps_ns and sum(a.size for a in stamps_ns):
+        ns = np.concatenate(stamps_ns)
+        order = np.argsort(ns, kind='stable')
+        flight.setpoints = SetpointSeries(seconds(ns[order]), np.concatenate(positions)[order],
+                                          quats_to_euler(np.concatenate(quats)[order])[:, 2])
     wings = by_graph.get(ifc.WING_STATE.name)
     if wings is not None and len(wings):
         flight.wings = _read_wings(reader, wings, notes)
@@ -765,6 +776,9 @@ def _analyze(reader: BagReader, cfg: AnalysisConfig, ecfg: esc.EscapeConfig, nam
         elif resolved[t.name] not in arrays:
             missing[t.name] = f'{need} (recorded, not decodable)'
         elif len(arrays[resolved[t.name]]) == 0:
+            jump = resolved.get(ifc.SETPOINT_JUMP.name)
+            if t.name == ifc.SETPOINT.name and jump in arrays and len(arrays[jump]):
+                continue    # the escape's setpoints came on setpoint/jump
             missing[t.name] = f'{need} (recorded without messages)'
     if ifc.GROUND_TRUTH.name in missing and flight.truth is None:
         notes.append('no true state (neither sim/ground_truth nor mocap/pose): no Table I, '

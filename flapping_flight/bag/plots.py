@@ -138,7 +138,9 @@ def plot_kinematics(analysis: Any, out_dir: Path) -> Path | None:
         euler = np.degrees(truth.euler[sl])
         heading = np.degrees(np.unwrap(truth.euler[sl, 2]))
         heading -= 360.0 * np.round(heading[0] / 360.0)
-        series = (euler[s, 0], euler[s, 1], euler[s, 2], truth.position[sl][s, 0], heading[s])
+        yaw = euler[s, 2].copy()
+        yaw[1:][np.abs(np.diff(yaw)) > 180.0] = np.nan   # a break, not a line, at the +-180 wrap
+        series = (euler[s, 0], euler[s, 1], yaw, truth.position[sl][s, 0], heading[s])
         for ax, y in zip(axes, series):
             ax.plot(beats, y, lw=1.0, label=label)
         if m is not None:
