@@ -4,14 +4,15 @@
 logged at t is due ``(t - (t0 + s)) / r`` wall seconds after playback starts, where t0 is the
 bag's first log time; /clock carries the bag time of "now". `plan_topics` picks the topics to
 play (selection, service events and a recorded /clock left out, remapping) and the publisher QoS
-adapted from the recorded offers as rosbag2's player does. No rclpy, no clock reads.
+adapted from the recorded offers as rosbag2's player does. `spread_ties` spreads messages that
+share one log time over the time to the next one. No rclpy, no clock reads.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 import re
-from typing import Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 from flapping_flight.config import spec
 
@@ -19,6 +20,9 @@ from .qos import QosOffer
 from .reader import TopicInfo
 
 CLOCK_TOPIC_NAME = '/clock'
+#: Longest bag time [ns] over which `spread_ties` spreads one group of equal log times (five
+#: 2 ms /clock steps of a lockstep recording; longer gaps are silences, not a clock step).
+TIE_SPREAD_MAX_NS = 10_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,3 +134,31 @@ class PlaybackClock:
     def bag_time_ns(self, wall_s: float) -> int:
         """Return the bag time [ns] that playback has reached at wall time `wall_s`."""
         return self.origin_ns + int(round((wall_s - self.wall_start_s) * self.rate * 1e9))
+
+
+def spread_ties(messages: Iterable[Any], max_spread_ns: int = TIE_SPREAD_MAX_NS
+                ) -> Iterator[tuple[Any, int]]:
+    """Yield (message, play time [ns]) for log-time ordered messages (``.log_time_ns``).
+
+    A recorder on sim time logs every message it takes during one /clock step with that step's
+    time, and after a stall (the time source keeps only the newest /clock) the whole backlog of
+    its queues at once: groups of tens of messages with one log time. Published at one instant,
+    such a group overruns keep-last subscribers (the sensor QoS keeps 10) and loses samples on
+    every replay. So the k-th of the n messages logged at t is played at
+    ``t + k * min(t_next - t, max_spread_ns) / n``, t_next the next log time: the recorded order
+    is kept and no message is played after the next one's log time. The last group is not
+    spread; messages with distinct log times keep them. A backlog of a long stall still plays
+    faster than it was produced (a sim-time bag of a loaded machine had 184 messages, 67 ms of
+    samples, at one time and the next 2 ms later); a bag logged in wall time has no such groups.
+    """
+    group: list[Any] = []
+    for msg in messages:
+        if group and msg.log_time_ns != group[0].log_time_ns:
+            t = group[0].log_time_ns
+            step = min(msg.log_time_ns - t, max_spread_ns) / len(group)
+            for k, m in enumerate(group):
+                yield m, t + int(k * step)
+            group = []
+        group.append(msg)
+    for m in group:
+        yield m, m.log_time_ns

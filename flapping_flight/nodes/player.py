@@ -2,10 +2,12 @@
 
 Publishes the stored CDR bytes unchanged (raw publish) on each topic, with a publisher QoS
 adapted from the recorded offers, when the playback clock reaches the message's log time
-(`flapping_flight.bag.playback.PlaybackClock`: rate factor, start offset). Publishes /clock with
-the bag time at ``player.clock_rate`` so a graph started with ``use_sim_time:=true`` runs on bag
-time. Topic selection (``--topics``, ``--exclude``) and remapping (``--remap OLD:=NEW``). Defaults
-come from params/recorder.yaml ``player``; Ctrl-C (or SIGTERM) stops playback.
+(`flapping_flight.bag.playback.PlaybackClock`: rate factor, start offset; messages that share
+one log time are spread up to the next one, `flapping_flight.bag.playback.spread_ties`, so that a
+sim-time bag's bursts do not overrun keep-last subscribers). Publishes /clock with the bag time
+at ``player.clock_rate`` so a graph started with ``use_sim_time:=true`` runs on bag time. Topic
+selection (``--topics``, ``--exclude``) and remapping (``--remap OLD:=NEW``). Defaults come from
+params/recorder.yaml ``player``; Ctrl-C (or SIGTERM) stops playback.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import sys
 import time
 from typing import Any
 
-from flapping_flight.bag.playback import parse_remaps, plan_topics, PlaybackClock, PlayerConfig
+from flapping_flight.bag.playback import (parse_remaps, plan_topics, PlaybackClock, PlayerConfig,
+                                          spread_ties)
 from flapping_flight.bag.reader import BagError, BagReader, TopicNotFoundError
 from flapping_flight.config import build, ConfigError, load_params, resolve
 from flapping_flight.interfaces import CLOCK_TOPIC, import_type, qos_profile
@@ -113,10 +116,10 @@ def play(reader: BagReader, config: PlayerConfig, topics: list[str] | None,
         return max(next_clock + clock_period, now)
 
     log.info(f'playing {len(publishers)} topics of {reader.path} at rate {config.rate}')
-    for msg in reader.messages(list(publishers)):
+    for msg, play_ns in spread_ties(reader.messages(list(publishers))):
         if msg.log_time_ns < clock.origin_ns:
             continue
-        due = clock.due_wall(msg.log_time_ns)
+        due = clock.due_wall(play_ns)
         while True:
             now = time.monotonic()
             if clock_pub is not None and now >= next_clock:
