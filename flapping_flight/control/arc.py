@@ -13,7 +13,8 @@ The law follows MODEL.md 8.2-8.5 (the paper's section II as the authors' simulat
 * torque loops: s = (p + omega_x,eq, q - omega_y,eq, r - omega_z,eq), command_i =
   (-(tau_0 + d + M)_i - (k_s1 + h^2 / (4 eps))_i s_i) / K_i with the same adaptation of the trims
   tau_0 and disturbances d (M, the gyroscopic/inertia regressor, is zeroed as the authors do unless
-  ``regressor_model_terms``).
+  ``regressor_model_terms``); the adaptation law sees s clipped to ``adaptation_s_limit`` (ours:
+  a deliberate large error, the escape's 180 deg turn, does not wind the trims up).
 
 Generalised setpoint: the controller tracks any `Reference` (position, velocity, acceleration,
 jerk, heading and heading rate); with a reference at rest at the origin it is the authors' law.
