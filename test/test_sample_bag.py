@@ -1,4 +1,4 @@
-"""The committed sample (bags/sample): under 5 MB, and it still analyses to what its README says."""
+"""The committed sample (bags/sample) is under 5 MB and analyses to what its README says."""
 
 import json
 from pathlib import Path
