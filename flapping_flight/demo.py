@@ -146,9 +146,13 @@ def _wait(client: _Client, cfg: DemoConfig, what: str, done, sim_timeout: float)
     start = client.sim_time
     last_t, last_wall = start, time.monotonic()
     shown = time.monotonic()
+    from flapping_flight.control import Mode
     while not done():
         time.sleep(0.02)
         t = client.sim_time
+        if client.value('mode') == Mode.FAILSAFE:
+            raise DemoError(f'{what}: the controller went to FAILSAFE (motors off) by '
+                            f't={t:.2f} s; its reason is in launch.log')
         if t == t and t != last_t:
             last_t, last_wall = t, time.monotonic()
         if time.monotonic() - last_wall > cfg.stall_timeout:
@@ -271,6 +275,10 @@ def run(args: argparse.Namespace) -> int:
         bag = fly(args, cfg, out)
     except DemoError as exc:
         _say(f'FAILED: {exc}')
+        if args.realtime:
+            _say('real time needs the whole graph to keep up with the wall clock on this '
+                 'machine; bench/graph.py prints realtime_missed_ticks_pct (lockstep, the '
+                 'default, has no such limit)')
         return 1
     _say(f'bag: {bag}')
     if not args.skip_analysis:
