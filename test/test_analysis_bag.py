@@ -13,7 +13,8 @@ import json
 import math
 from pathlib import Path
 
-from analysis_bags import copy_bag, escape, fly_bag, full_name, takeoff, write_series_bag
+from analysis_bags import (copy_bag, escape, fly_bag, full_name, takeoff, WRITER,
+                           write_series_bag)
 from flapping_flight import cli
 from flapping_flight.bag.analysis import (AnalysisError, analyze_bag, load_analysis_config,
                                           NEEDS)
@@ -22,7 +23,7 @@ from flapping_flight.escape import evaluate_escape, load_escape_config
 from flapping_flight.geometry import quats_to_euler
 from flapping_flight.interfaces import (CONTROLLER_STATE, GROUND_TRUTH, IMU_RAW, MOCAP_POSE,
                                         SETPOINT, Topic, TOPICS, WING_STATE)
-from flapping_flight.metrics import MODE_HOVER, MODE_TRACK, tracking_table
+from flapping_flight.metrics import MODE_HOVER, MODE_LAND, MODE_TRACK, tracking_table
 import numpy as np
 import pytest
 
@@ -213,6 +214,45 @@ def _constructed(tau=0.1, tau_h=0.02, duration=4.5, t0=0.5, y_offset=0.003):
     s_c = max(tau * math.log(0.21 / 0.05), tau * math.log(0.21 / tau), tau_h * math.log(4.0))
     t_c = math.ceil(round((t0 + s_c) / 0.002, 9)) * 0.002
     return t, p, v, yaw, ctrl, t_c
+
+
+def test_target_is_taken_before_a_landing_moves_the_reference(tmp_path):
+    # The robot lands 2 s after the trigger, inside the 3 s settle window: the landing's
+    # descending reference must not become the escape's target.
+    t, p, v, yaw, ctrl, t_c = _constructed()
+    landing = t >= 2.5
+    ctrl['mode'] = np.where(landing, float(MODE_LAND), ctrl['mode'])
+    ctrl['ref_z'] = np.where(landing, TARGET[2] - 0.3 * (t - 2.5), ctrl['ref_z'])
+    path = tmp_path / 'landing.mcap'
+    write_series_bag(path, t, p, v, yaw, controller=ctrl)
+    (m,) = analyze_bag(path).maneuvers
+    assert m.target_source == 'controller reference'
+    assert m.result.target == pytest.approx(TARGET, abs=1e-9)
+    assert m.result.t_completion == pytest.approx(t_c, abs=1e-9)
+
+
+def test_escape_setpoint_jump_topic_gives_trigger_and_target(tmp_path):
+    # policy_node sends p_T on setpoint/jump, not setpoint: it is a setpoint to the analysis,
+    # and a bag without messages on setpoint is then not short of setpoints.
+    from flapping_flight.bag.reader import BagReader
+    from flapping_flight.bag.writer import BagWriter
+    t, p, v, yaw, ctrl, t_c = _constructed()
+    src = tmp_path / 'src.mcap'
+    write_series_bag(src, t, p, v, yaw, controller=ctrl, setpoints=[(0.5, TARGET, math.pi)])
+    path = tmp_path / 'jump.mcap'
+    with BagReader(src) as reader, BagWriter(path, WRITER) as writer:
+        handles = {}
+        for name, info in reader.topics.items():
+            new = '/setpoint/jump' if name == '/setpoint' else name
+            handles[name] = writer.add_topic(new, info.type_name)
+        writer.add_topic('/setpoint', 'geometry_msgs/msg/PoseStamped')     # recorded, empty
+        for m in reader.messages():
+            writer.write(handles[m.topic], m.log_time_ns, m.data)
+    a = analyze_bag(path)
+    (m,) = a.maneuvers
+    assert 'setpoint jump' in m.trigger.sources and m.target_source == 'setpoint'
+    assert m.result.t_completion == pytest.approx(t_c, abs=1e-9)
+    assert SETPOINT.name not in a.missing
 
 
 def test_constructed_escape_has_its_known_completion(tmp_path):
