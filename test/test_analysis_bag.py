@@ -13,8 +13,8 @@ import json
 import math
 from pathlib import Path
 
-from analysis_bags import (copy_bag, escape, fly_bag, full_name, takeoff, WRITER,
-                           write_series_bag)
+from analysis_bags import (copy_bag, escape, fly_bag, full_name, takeoff, write_series_bag,
+                           WRITER)
 from flapping_flight import cli
 from flapping_flight.bag.analysis import (AnalysisError, analyze_bag, load_analysis_config,
                                           NEEDS)
