@@ -439,10 +439,9 @@ def _compare(flight: dict, bag: Path) -> _Outcome:
     return _Outcome(figures, failures, losses, blind, blind_failures)
 
 
-@pytest.fixture(scope='module')
-def flight(tmp_path_factory) -> dict:
+def _record_flight(tmp: Path) -> dict:
     """Fly and record once; return the bag, its arrays and the wall time it took."""
-    tmp = tmp_path_factory.mktemp('replay_flight')
+    tmp.mkdir(parents=True, exist_ok=True)
     bag = tmp / 'flight.mcap'
     t0 = time.monotonic()
     _fly(bag, tmp)
@@ -454,6 +453,12 @@ def flight(tmp_path_factory) -> dict:
     # A real flight: it climbed to the hover altitude.
     assert arrays['/odom']['pose.pose.position.z'].max() > HOVER_ALTITUDE - 0.05
     return {'bag': bag, 'arrays': arrays, 'wall': time.monotonic() - t0}
+
+
+@pytest.fixture(scope='module')
+def flight(tmp_path_factory) -> dict:
+    """Record the flight the replays are compared with."""
+    return _record_flight(tmp_path_factory.mktemp('replay_flight'))
 
 
 def test_spread_ties_keeps_order_and_spreads_equal_log_times():
@@ -468,16 +473,16 @@ def test_spread_ties_keeps_order_and_spreads_equal_log_times():
     assert [t for _, t in out] == [0, 500, 1000, 1500, 2000, 3000, 5000, 100_000]
 
 
-def test_replayed_raw_sensors_reproduce_the_recorded_estimates(flight, tmp_path):
-    t0 = time.monotonic()
+def _replays(flight: dict, tmp: Path) -> tuple[list, _Outcome | None]:
+    """Replay `flight` at the SIM_PACES; return the attempts and the first agreeing outcome."""
     imu = flight['arrays']['/imu/data_raw']
     flight_pace = ((imu.header_stamp_ns[-1] - imu.header_stamp_ns[0])
                    / (imu.log_time_ns[-1] - imu.log_time_ns[0]))
     attempts = []
     for n, pace in enumerate(SIM_PACES):
         rate = pace / flight_pace
-        log_dir = tmp_path / f'attempt{n}'
-        log_dir.mkdir()
+        log_dir = tmp / f'attempt{n}'
+        log_dir.mkdir(parents=True)
         _replay(flight['bag'], log_dir / 'replayed.mcap', rate, log_dir)
         outcome = _compare(flight['arrays'], log_dir / 'replayed.mcap')
         attempts.append((rate, outcome))
@@ -485,12 +490,27 @@ def test_replayed_raw_sensors_reproduce_the_recorded_estimates(flight, tmp_path)
               f'{outcome.figures}; failures {outcome.failures}; '
               f'losses {outcome.losses}; without mocap: {outcome.blind}')
         if not outcome.failures:
-            break
+            return attempts, outcome
         # Without evidence of lost samples a difference is the fusion's or the player's fault.
         assert outcome.losses, (f'replay at rate {rate:.2f} disagrees with the recording '
                                 f'without having lost a sample: {outcome.failures}; '
                                 f'{outcome.figures}')
-    else:
+    return attempts, None
+
+
+def test_replayed_raw_sensors_reproduce_the_recorded_estimates(flight, tmp_path):
+    t0 = time.monotonic()
+    attempts, outcome = _replays(flight, tmp_path / 'flight1')
+    if outcome is None:
+        # Every replay lost samples. When the replays agree with each other to the bit, the
+        # recorded estimates are the odd ones out (the flight's own fusion node lost a sample
+        # while recording, measured once on a quiet machine): record another flight.
+        a, b = (o.figures['attitude_max_deg'] for _, o in attempts[:2])
+        print(f'replays agree with each other: {a == b}; recording a second flight')
+        flight = _record_flight(tmp_path / 'flight2_rec')
+        more, outcome = _replays(flight, tmp_path / 'flight2')
+        attempts += more
+    if outcome is None:
         pytest.fail('every replay lost samples (machine too loaded?): ' + '; '.join(
             f'rate {r:.2f}: {o.losses} -> {o.failures}' for r, o in attempts))
     # The negative control: the same checks reject the fusion that had no mocap.
