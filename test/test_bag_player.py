@@ -138,7 +138,10 @@ def test_play_republishes_with_timing_and_clock(bag):
     assert [v for _, v in values] == [float(i) for i in range(first, N)], log
     arrival = np.array([t for t, _ in values])
     expected = (np.arange(first, N) - first) / RATE / 2.0   # wall s after the first message
-    error = (arrival - arrival[0]) - expected
+    # Against the common offset, not the first arrival: the first message alone can come a few
+    # ms late (measured 3.6 ms once, every later one on time), which says nothing of the pacing.
+    offset = arrival - expected
+    error = offset - np.median(offset)
     assert np.median(np.abs(error)) < 0.003 and np.max(np.abs(error)) < 0.05
     assert len(setpoints) == 1 and setpoints[0].pose.position.z == 1.25
     stamps = np.array([c for _, c in clocks])
