@@ -22,7 +22,6 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 from flapping_flight.config import build, load_params, spec
@@ -69,20 +68,12 @@ class _Client:
     """The demo's rclpy node: service calls and controller/state, spun in a thread."""
 
     def __init__(self, domain_id: int | None) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.parameter import Parameter
-
         from flapping_flight.control import TELEMETRY_LABELS
         from flapping_flight.interfaces import (CONTROLLER_STATE, ESCAPE_TRIGGER, LAND,
                                                 qos_profile, TAKEOFF)
-        self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context,
-                   domain_id=domain_id if domain_id is not None else None)
-        self.node = Node('demo_client', context=self.context,
-                         parameter_overrides=[Parameter('use_sim_time', value=True)])
+        from flapping_flight.nodes.runner import BackgroundNode
+        self.spun = BackgroundNode('demo_client', domain_id, sim_time=True)
+        self.node = self.spun.node
         self.labels = TELEMETRY_LABELS
         self.state: tuple[float, ...] | None = None
         self.state_wall = time.monotonic()
@@ -91,16 +82,7 @@ class _Client:
         srv = TAKEOFF.srv_type
         self.clients = {s.name: self.node.create_client(srv, s.name)
                         for s in (TAKEOFF, LAND, ESCAPE_TRIGGER)}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down under the spin
-            return
+        self.spun.start()
 
     def _on_state(self, msg) -> None:
         self.state = tuple(msg.data)
@@ -136,9 +118,7 @@ class _Client:
         return bool(res.success), str(res.message)
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        self.spun.close()
 
 
 def _wait(client: _Client, cfg: DemoConfig, what: str, done, sim_timeout: float) -> None:

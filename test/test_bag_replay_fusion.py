@@ -35,7 +35,6 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 from flapping_flight.bag.playback import spread_ties
@@ -136,32 +135,18 @@ class _Proc:
 
 
 class _Probe:
-    """An rclpy node on its own context following controller/state, spun in a thread."""
+    """A node following controller/state (`BackgroundNode`)."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
         from flapping_flight.control import TELEMETRY_LABELS
         from flapping_flight.interfaces import CONTROLLER_STATE, qos_profile
-        self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('replay_test_probe', context=self.context)
+        from flapping_flight.nodes.runner import BackgroundNode
+        self.spun = BackgroundNode('replay_test_probe')
         self.labels = TELEMETRY_LABELS
         self.state: tuple[float, ...] | None = None
-        self.node.create_subscription(CONTROLLER_STATE.msg_type, CONTROLLER_STATE.name,
-                                      self._on_state, qos_profile(CONTROLLER_STATE.qos))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down under the spin
-            return
+        self.spun.node.create_subscription(CONTROLLER_STATE.msg_type, CONTROLLER_STATE.name,
+                                           self._on_state, qos_profile(CONTROLLER_STATE.qos))
+        self.spun.start()
 
     def _on_state(self, msg) -> None:
         self.state = tuple(msg.data)
@@ -174,10 +159,7 @@ class _Probe:
         return state[self.labels.index(label)]
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
+        self.spun.close()
 
 
 def _fly(bag: Path, log_dir: Path) -> None:

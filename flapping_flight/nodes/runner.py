@@ -89,3 +89,51 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class BackgroundNode:
+    """An rclpy node on a context of its own, spun by a SingleThreadedExecutor in a daemon thread.
+
+    For the client side of a graph (the demo, ``escape-graph``, tests): create the node's
+    subscriptions and clients on `node`, then `start`; `close` stops and joins. A callback that
+    raises while the context is live ends the spin and is kept in `error`.
+    """
+
+    def __init__(self, name: str, domain_id: int | None = None, sim_time: bool = False) -> None:
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        overrides = [Parameter('use_sim_time', value=True)] if sim_time else []
+        self.node = rclpy.create_node(name, context=self.context,
+                                      parameter_overrides=overrides)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+
+    def start(self) -> 'BackgroundNode':
+        """Start spinning; return self."""
+        self._thread.start()
+        return self
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+        except Exception as exc:  # noqa: BLE001 - kept for the owner; a shut-down context is not
+            if self.context.ok():
+                self.error = exc
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop the executor, destroy the node, shut the context down and join the thread."""
+        self.executor.shutdown(timeout_sec=timeout)
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)

@@ -36,6 +36,7 @@ from flapping_flight.geometry import quat_to_euler_floats
 from flapping_flight.interfaces import (ESCAPE_TRIGGER, GROUND_TRUTH, POLICY_STATE, qos_profile,
                                         SETPOINT_JUMP, TAKEOFF)
 from flapping_flight.nodes import convert
+from flapping_flight.nodes.runner import BackgroundNode
 import numpy as np
 
 NODES = ('sim_node', 'marg_fusion_node', 'position_fusion_node', 'controller_node',
@@ -61,13 +62,8 @@ class _Watch:
     """A probe node in its own context: ground truth, policy/state, the jump; service calls."""
 
     def __init__(self, domain: int) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node('escape_graph_probe', context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.spun = BackgroundNode('escape_graph_probe', domain)
+        self.node = self.spun.node
         self.lock = threading.Lock()
         self.gt: dict[int, tuple] = {}
         self.state: dict[str, str] = {}
@@ -81,15 +77,7 @@ class _Watch:
                                       qos_profile(POLICY_STATE.qos))
         self.node.create_subscription(SETPOINT_JUMP.msg_type, SETPOINT_JUMP.name, self._on_jump,
                                       qos_profile(SETPOINT_JUMP.qos))
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
+        self.spun.start()
 
     def _on_gt(self, msg: Any) -> None:
         t, p, q, v, _ = convert.odometry_fields(msg)
@@ -143,10 +131,7 @@ class _Watch:
 
     def close(self) -> None:
         """Stop spinning and shut the context down."""
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
-        self._thread.join(timeout=5.0)
+        self.spun.close()
 
 
 def _launch(seed: int, weights: str, domain: int, log: IO[str]) -> subprocess.Popen:
