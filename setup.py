@@ -17,6 +17,7 @@ NODE_SCRIPTS = [
     'controller_node = flapping_flight.nodes.controller_node:main',
     'hardware_bridge_node = sim_node.nodes.hardware_bridge_node:main',
     'policy_node = policy.nodes.policy_node:main',
+    'node_container = flapping_flight.nodes.container:main',
 ]
 CLI_SCRIPTS = [
     'flapping-flight = flapping_flight.cli:main',

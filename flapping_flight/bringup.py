@@ -1,7 +1,8 @@
-"""``flapping-flight launch sim|hardware``: start the node graph as separate processes.
+"""``flapping-flight launch sim|hardware``: start the node graph as processes.
 
-This module owns the graph descriptions (``params/graph_<name>.yaml``: one entry per node
-process) and the launcher that runs them without the ROS 2 launch system (``launch`` is not
+This module owns the graph descriptions (``params/graph_<name>.yaml``: one entry per node; nodes
+with the same ``process`` share one `flapping_flight.nodes.container` process, every other node
+has its own) and the launcher that runs them without the ROS 2 launch system (``launch`` is not
 pip-installable). The same description feeds ``launch/*.launch.py`` through `launch_nodes`, so
 ``ros2 launch`` and ``flapping-flight launch`` start identical command lines.
 
@@ -10,7 +11,10 @@ Three layers, each testable on its own:
 - `load_graph` reads and validates a description (`GraphError` names the file and the key);
 - `plan` applies the launcher options (``--record``, ``--bag``, ``--mode``, ``--seed``,
   ``--set``, ``--remap``, ``--only``), checks every parameter override against the keys of the
-  node's parameter files and returns one `NodeLaunch` per process (pure: no processes, no ROS);
+  node's parameter files and returns one `NodeLaunch` per node (pure: no processes, no ROS);
+- `processes` groups them into processes: a `ProcessLaunch` (the ``node_container`` executable
+  with every member's node-qualified arguments) per ``process`` of two or more launched nodes,
+  the `NodeLaunch` itself otherwise, or every node alone with ``--separate``;
 - `Launcher` starts each node's installed console script with ``--ros-args -r __node:=<name>
   --params-file <file>... -p <name>:<key>:=<value>... -r <from>:=<to>...``, prefixes every line
   of its stdout/stderr with ``[name]`` and forwards it, and stops the graph on SIGINT, SIGTERM
@@ -42,6 +46,7 @@ from typing import Any, Callable, Iterable, Mapping, TextIO
 
 from flapping_flight.config import (build, ConfigError, flatten, load_params, params_dir,
                                     resolve, spec)
+from flapping_flight.nodes.container import EXECUTABLE as CONTAINER, NODE_CLASSES
 import yaml
 
 PACKAGE = 'flapping_flight'
@@ -50,12 +55,17 @@ SCHEMA_VERSION = 1
 ENV_NODE_PATH = 'FLAPPING_FLIGHT_NODE_PATH'
 #: Launcher flags a graph entry can be enabled by (``enabled_by``).
 FLAGS = ('record',)
+#: Executables that can share a process (``process``): the container's node classes.
+HOSTABLE = tuple(NODE_CLASSES)
 #: Launcher options a graph maps onto node parameters (``options``).
 OPTIONS = ('mode', 'seed', 'bag')
 #: Parameters every rclpy node declares itself (not in the project's parameter files).
 ROS_BUILTIN_PARAMETERS = {'use_sim_time': False}
 _NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*$')
-_ENTRY_KEYS = ('name', 'executable', 'params', 'parameters', 'remaps', 'required', 'enabled_by')
+#: An rclpy log line (``[INFO] [1797291917.61] [controller_node]: ...``, colours allowed).
+_LOG_LINE = re.compile(r'(?:\x1b\[[0-9;]*m)?\[[A-Z]+\] \[[0-9.]+\] \[([A-Za-z0-9_.]+)\]')
+_ENTRY_KEYS = ('name', 'executable', 'params', 'parameters', 'remaps', 'required', 'enabled_by',
+               'process')
 _TOP_KEYS = ('schema_version', 'graph', 'shutdown', 'options', 'nodes')
 _TYPE_WORDS = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
 _POLL = 0.1  # s, longest wait of the event loop (child exits are polled)
@@ -86,6 +96,7 @@ class NodeEntry:
     required: bool
     enabled_by: str | None
     index: int
+    process: str | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +133,7 @@ class LaunchOptions:
     remaps: tuple[str, ...] = ()
     only: tuple[str, ...] = ()
     domain_id: int | None = None
+    separate: bool = False
 
 
 @dataclass(frozen=True)
@@ -134,6 +146,7 @@ class NodeLaunch:
     parameters: tuple[tuple[str, Any], ...]
     remaps: tuple[tuple[str, str], ...]
     required: bool
+    process: str | None = None
 
     def ros_arguments(self, node_rename: bool = True) -> list[str]:
         """Return the ``--ros-args`` part (without the flag itself).
@@ -153,6 +166,82 @@ class NodeLaunch:
     def command(self, executable: str | os.PathLike) -> list[str]:
         """Return the full command line with the given executable path."""
         return [str(executable), '--ros-args', *self.ros_arguments()]
+
+    def describe(self) -> str:
+        """Return how the launcher names this process: ``node NAME``."""
+        return f'node {self.name}'
+
+    def prefix(self, line: str) -> str:
+        """Return the name the launcher prefixes an output line of this process with."""
+        return self.name
+
+
+@dataclass(frozen=True)
+class ProcessLaunch:
+    """Several nodes in one ``node_container`` process (graph entries with one ``process``)."""
+
+    name: str
+    nodes: tuple[NodeLaunch, ...]
+
+    @property
+    def executable(self) -> str:
+        """The container's console script."""
+        return CONTAINER
+
+    @property
+    def required(self) -> bool:
+        """A process is required when one of its nodes is: they live and die together."""
+        return any(node.required for node in self.nodes)
+
+    def ros_arguments(self) -> list[str]:
+        """Return the ``--ros-args`` part: every member's arguments, node-qualified.
+
+        Parameter files appear once, in first-use order; each node picks its own section.
+        """
+        files: list[str] = []
+        args: list[str] = []
+        for node in self.nodes:
+            if node.name != node.executable:
+                args += ['-r', f'{node.executable}:__node:={node.name}']
+            files += [f for f in node.params_files if f not in files]
+        for node in self.nodes:
+            for key, value in node.parameters:
+                args += ['-p', f'{node.name}:{key}:={format_value(value)}']
+            for old, new in node.remaps:
+                args += ['-r', f'{node.name}:{old}:={new}']
+        return [a for f in files for a in ('--params-file', f)] + args
+
+    def container_arguments(self) -> list[str]:
+        """Return the container's own arguments (``--node NAME[=EXECUTABLE]`` per member)."""
+        out = []
+        for node in self.nodes:
+            spec = node.name if node.name == node.executable else f'{node.name}={node.executable}'
+            out += ['--node', spec]
+        return out
+
+    def command(self, executable: str | os.PathLike) -> list[str]:
+        """Return the full command line with the given container executable path."""
+        return [str(executable), *self.container_arguments(), '--ros-args',
+                *self.ros_arguments()]
+
+    def prefix(self, line: str) -> str:
+        """Return the member whose rclpy logger wrote `line`, else the process name.
+
+        A container's lines then carry the same ``[node]`` prefixes as separate processes'.
+        """
+        match = _LOG_LINE.match(line)
+        if match:
+            logger = match.group(1).split('.')[0]
+            if any(node.name == logger for node in self.nodes):
+                return logger
+        return self.name
+
+    def describe(self) -> str:
+        """Return how the launcher names this process: ``process NAME (its nodes)``."""
+        return f'process {self.name} ({", ".join(node.name for node in self.nodes)})'
+
+
+Launch = NodeLaunch | ProcessLaunch
 
 
 # --------------------------------------------------------------------------- description
@@ -208,6 +297,11 @@ def load_graph(graph: str | os.PathLike) -> Graph:
         if any(e.name == entry.name for e in entries):
             raise GraphError(source, f'nodes[{i}].name', f'duplicate node name {entry.name!r}')
         entries.append(entry)
+    names = {e.name for e in entries}
+    for entry in entries:
+        if entry.process in names:
+            raise GraphError(source, f'nodes[{entry.index}].process',
+                             f'process name {entry.process!r} is also a node name')
     options = _options(doc.get('options') or {}, entries, source)
     return Graph(name, source, shutdown, options, tuple(entries))
 
@@ -256,9 +350,17 @@ def _entry(raw: Any, i: int, source: str) -> NodeEntry:
     if enabled_by is not None and enabled_by not in FLAGS:
         raise GraphError(source, f'{where}.enabled_by',
                          f'expected one of {list(FLAGS)}, got {enabled_by!r}')
+    process = raw.get('process')
+    if process is not None:
+        if not isinstance(process, str) or not _NAME.match(process):
+            raise GraphError(source, f'{where}.process', 'expected a name of letters, digits and '
+                             f'underscores, got {process!r}')
+        if raw['executable'] not in HOSTABLE:
+            raise GraphError(source, f'{where}.process', f'{raw["executable"]} cannot share a '
+                             f'process (the container hosts {", ".join(HOSTABLE)})')
     return NodeEntry(raw['name'], raw['executable'], tuple(params),
                      tuple((str(k), v) for k, v in parameters.items()),
-                     tuple(remaps.items()), raw['required'], enabled_by, i)
+                     tuple(remaps.items()), raw['required'], enabled_by, i, process)
 
 
 def _check_value(value: Any, source: str, key: str) -> None:
@@ -482,7 +584,32 @@ def plan(graph: Graph, options: LaunchOptions | None = None) -> tuple[NodeLaunch
             current = _lookup(values, key, entry, files, source, where)
             overrides[key] = coerce(value, current, source, where, raw)
         out.append(NodeLaunch(entry.name, entry.executable, files, tuple(overrides.items()),
-                              entry.remaps + tuple(remaps[entry.name]), entry.required))
+                              entry.remaps + tuple(remaps[entry.name]), entry.required,
+                              entry.process))
+    return tuple(out)
+
+
+def processes(launches: Iterable[NodeLaunch], separate: bool = False) -> tuple[Launch, ...]:
+    """Group planned nodes into processes, in the order of each process's first node.
+
+    Nodes sharing a ``process`` become one `ProcessLaunch` when two or more of them are
+    launched; a node alone in its process (``--only``) and every node with `separate` runs
+    its own executable.
+    """
+    launches = tuple(launches)
+    if separate:
+        return launches
+    members: dict[str, list[NodeLaunch]] = {}
+    for launch in launches:
+        if launch.process is not None:
+            members.setdefault(launch.process, []).append(launch)
+    out: list[Launch] = []
+    for launch in launches:
+        group = members.get(launch.process) if launch.process is not None else None
+        if group is None or len(group) == 1:
+            out.append(launch)
+        elif group[0] is launch:
+            out.append(ProcessLaunch(launch.process, tuple(group)))
     return tuple(out)
 
 
@@ -497,6 +624,7 @@ LAUNCH_ARGUMENTS = {
     'remap': ('', 'space-separated node:from:=to remappings'),
     'only': ('', 'space-separated node names: start only these'),
     'domain_id': ('', 'ROS_DOMAIN_ID of the nodes (empty: inherited)'),
+    'separate': ('false', "every node in its own process (ignore the graph's process groups)"),
 }
 
 
@@ -505,9 +633,12 @@ def options_from_launch_arguments(values: Mapping[str, str]) -> LaunchOptions:
     def text(name: str) -> str:
         return str(values.get(name, LAUNCH_ARGUMENTS[name][0])).strip()
 
-    record = text('record').lower()
-    if record not in ('true', 'false'):
-        raise GraphError('launch argument', 'record', f'expected true or false, got {record!r}')
+    flags = {}
+    for name in ('record', 'separate'):
+        flags[name] = text(name).lower()
+        if flags[name] not in ('true', 'false'):
+            raise GraphError('launch argument', name,
+                             f'expected true or false, got {flags[name]!r}')
     ints = {}
     for name in ('seed', 'domain_id'):
         try:
@@ -515,30 +646,37 @@ def options_from_launch_arguments(values: Mapping[str, str]) -> LaunchOptions:
         except ValueError as exc:
             raise GraphError('launch argument', name,
                              f'expected an integer, got {text(name)!r}') from exc
-    return LaunchOptions(record=record == 'true', bag=text('bag') or None,
+    return LaunchOptions(record=flags['record'] == 'true', bag=text('bag') or None,
                          mode=text('mode') or None, seed=ints['seed'],
                          sets=tuple(text('set').split()), remaps=tuple(text('remap').split()),
-                         only=tuple(text('only').split()), domain_id=ints['domain_id'])
+                         only=tuple(text('only').split()), domain_id=ints['domain_id'],
+                         separate=flags['separate'] == 'true')
 
 
 def launch_nodes(graph: str | os.PathLike, values: Mapping[str, str]) -> list[dict[str, Any]]:
     """Return keyword arguments of one ``launch_ros.actions.Node`` per process of `graph`.
 
     `values` are the ``ros2 launch`` argument strings. Each dict has ``package``,
-    ``executable``, ``name``, ``ros_arguments`` (the launcher's own, without the node rename
-    that ``name`` does), ``output``, ``sigterm_timeout``/``sigkill_timeout`` (launch's names
-    for the SIGINT and SIGTERM waits), ``additional_env`` when a domain id is given, and
-    ``required`` (not a Node argument: the launch file turns it into an ``on_exit`` shutdown).
+    ``executable``, ``name`` for a single node (``exec_name`` for a container, whose nodes keep
+    their own names), ``arguments`` for a container (its ``--node`` list), ``ros_arguments``
+    (the launcher's own, without the node rename that ``name`` does), ``output``,
+    ``sigterm_timeout``/``sigkill_timeout`` (launch's names for the SIGINT and SIGTERM waits),
+    ``additional_env`` when a domain id is given, and ``required`` (not a Node argument: the
+    launch file turns it into an ``on_exit`` shutdown).
     """
     g = load_graph(graph)
     options = options_from_launch_arguments(values)
     out = []
-    for launch in plan(g, options):
-        kwargs: dict[str, Any] = {
-            'package': PACKAGE, 'executable': launch.executable, 'name': launch.name,
-            'ros_arguments': launch.ros_arguments(node_rename=False), 'output': 'screen',
-            'sigterm_timeout': str(g.shutdown.sigint_timeout),
-            'sigkill_timeout': str(g.shutdown.sigterm_timeout), 'required': launch.required}
+    for launch in processes(plan(g, options), options.separate):
+        kwargs: dict[str, Any] = {'package': PACKAGE, 'executable': launch.executable}
+        if isinstance(launch, ProcessLaunch):
+            kwargs.update(exec_name=launch.name, arguments=launch.container_arguments(),
+                          ros_arguments=launch.ros_arguments())
+        else:
+            kwargs.update(name=launch.name, ros_arguments=launch.ros_arguments(node_rename=False))
+        kwargs.update({
+            'output': 'screen', 'sigterm_timeout': str(g.shutdown.sigint_timeout),
+            'sigkill_timeout': str(g.shutdown.sigterm_timeout), 'required': launch.required})
         if options.domain_id is not None:
             kwargs['additional_env'] = {'ROS_DOMAIN_ID': str(options.domain_id)}
         out.append(kwargs)
@@ -592,9 +730,9 @@ def find_executable(name: str, dirs: Iterable[Path] | None = None) -> Path | Non
     return None
 
 
-def resolve_executables(launches: Iterable[NodeLaunch],
+def resolve_executables(launches: Iterable[Launch],
                         dirs: Iterable[Path] | None = None) -> dict[str, Path | None]:
-    """Map each launch's node name to its executable path (None when not installed)."""
+    """Map each launch's (process) name to its executable path (None when not installed)."""
     dirs = list(executable_dirs() if dirs is None else dirs)
     return {launch.name: find_executable(launch.executable, dirs) for launch in launches}
 
@@ -632,7 +770,7 @@ def _parent_death_signal() -> Callable[[], None] | None:
 
 @dataclass
 class _Child:
-    launch: NodeLaunch
+    launch: Launch
     proc: subprocess.Popen
     buffers: dict[int, bytearray] = field(default_factory=dict)
     streams: dict[int, TextIO] = field(default_factory=dict)
@@ -645,9 +783,9 @@ class Launcher:
     Parameters
     ----------
     launches
-        The nodes, started in this order.
+        The processes (a node, or a container of nodes), started in this order.
     executables
-        Node name -> executable path (every launch must have one).
+        Process name -> executable path (every launch must have one).
     shutdown
         The SIGINT and SIGTERM waits of the stop sequence.
     env
@@ -657,7 +795,7 @@ class Launcher:
 
     """
 
-    def __init__(self, launches: Iterable[NodeLaunch], executables: Mapping[str, Path],
+    def __init__(self, launches: Iterable[Launch], executables: Mapping[str, Path],
                  shutdown: ShutdownConfig, env: Mapping[str, str] | None = None,
                  out: TextIO | None = None, err: TextIO | None = None) -> None:
         self.launches = tuple(launches)
@@ -716,7 +854,7 @@ class Launcher:
                 if stage:
                     self.log(f'{child.launch.name} stopped ({what})')
                 elif child.launch.required:
-                    self.log(f'required node {child.launch.name} exited ({what}): '
+                    self.log(f'required {child.launch.describe()} exited ({what}): '
                              f'stopping the graph')
                     status = 1
                 else:
@@ -788,7 +926,8 @@ class Launcher:
                 child.streams[fd] = stream
                 self._selector.register(fd, selectors.EVENT_READ, child)
             self.children.append(child)
-            self.log(f'started {launch.name} (pid {proc.pid}): {shlex.join(cmd)}')
+            what = launch.name if isinstance(launch, NodeLaunch) else launch.describe()
+            self.log(f'started {what} (pid {proc.pid}): {shlex.join(cmd)}')
         return True
 
     def _pump(self, timeout: float) -> None:
@@ -831,7 +970,7 @@ class Launcher:
         stream = child.streams[fd]
         text = line.decode('utf-8', errors='replace').rstrip('\r')
         try:
-            stream.write(f'[{child.launch.name}] {text}\n')
+            stream.write(f'[{child.launch.prefix(text)}] {text}\n')
             stream.flush()
         except (BrokenPipeError, ValueError):
             pass  # our own output went away (a closed pager): keep supervising the graph
@@ -916,6 +1055,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar='NODE:FROM:=TO', help='remap a topic of one node (repeatable)')
     parser.add_argument('--only', nargs='+', default=[], metavar='NODE',
                         help='start only these nodes of the graph')
+    parser.add_argument('--separate', action='store_true',
+                        help="every node in its own process (ignore the graph's process groups)")
     parser.add_argument('--dry-run', action='store_true',
                         help='print the command lines and exit')
 
@@ -927,10 +1068,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     options = LaunchOptions(record=args.record, bag=args.bag, mode=args.mode, seed=args.seed,
                             sets=tuple(args.sets), remaps=tuple(args.remaps),
-                            only=tuple(args.only), domain_id=args.domain_id)
+                            only=tuple(args.only), domain_id=args.domain_id,
+                            separate=args.separate)
     try:
         graph = load_graph(args.graph)
-        launches = plan(graph, options)
+        launches = processes(plan(graph, options), options.separate)
     except (GraphError, ConfigError) as exc:
         sys.stderr.write(f'flapping-flight launch: {exc}\n')
         return 2
@@ -947,7 +1089,7 @@ def run(args: argparse.Namespace) -> int:
                 executables[launch.name] or launch.executable)) + '\n')
     for launch in missing:
         sys.stderr.write(
-            f'flapping-flight launch: executable {launch.executable!r} of node {launch.name} '
+            f'flapping-flight launch: executable {launch.executable!r} of {launch.describe()} '
             f'(graph {graph.source}) is not installed; looked in: '
             f'{", ".join(str(d) for d in dirs)}. Start a subset with --only.\n')
     if missing:
@@ -977,7 +1119,8 @@ def launch_description(graph: str) -> Any:
         actions = []
         for kw in launch_nodes(graph, values):
             if kw.pop('required'):
-                kw['on_exit'] = Shutdown(reason=f'required node {kw["name"]} exited')
+                label = kw.get('name') or kw['exec_name']
+                kw['on_exit'] = Shutdown(reason=f'required node {label} exited')
             actions.append(Node(**kw))
         return actions
 

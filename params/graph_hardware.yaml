@@ -26,21 +26,25 @@ nodes:
     required: true            # the robot's firmware cuts the motors when commands stop
   - name: marg_fusion_node
     executable: marg_fusion_node
+    process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: false}
     required: true
   - name: position_fusion_node
     executable: position_fusion_node
+    process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: false}
     required: true
   - name: controller_node
     executable: controller_node
+    process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: false}
     required: true
   - name: policy_node
     executable: policy_node
+    process: flight_stack
     params: [policy.yaml]
     parameters: {use_sim_time: false}
     # Not required: the controller drops a stale residual and flies on the nominal law.

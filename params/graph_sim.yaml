@@ -8,6 +8,11 @@
 #   remaps      topic remappings from: to (-r from:=to)
 #   required    when this node exits, the launcher stops the graph and exits non-zero
 #   enabled_by  the node starts only with this launcher flag (record: --record)
+#   process     nodes naming the same process run in one node_container process, on one
+#               executor (flapping_flight/nodes/container.py); `launch --separate` ignores it.
+#               The flight stack shares one: its 500 Hz messages never leave the process, which
+#               is what keeps the lockstep graph above real time on 2 cores (README). One
+#               process lives and dies as one: required when any of its nodes is.
 schema_version: 1
 graph: sim
 shutdown:
@@ -36,21 +41,25 @@ nodes:
     required: true
   - name: marg_fusion_node
     executable: marg_fusion_node
+    process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: true}
     required: true
   - name: position_fusion_node
     executable: position_fusion_node
+    process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: true}
     required: true
   - name: controller_node
     executable: controller_node
+    process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: true}
     required: true
   - name: policy_node
     executable: policy_node
+    process: flight_stack
     params: [policy.yaml]
     parameters: {use_sim_time: true}
     # Not required: the controller drops a stale residual and flies on the nominal law.

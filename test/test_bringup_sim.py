@@ -13,7 +13,8 @@ import threading
 import time
 
 from flapping_flight.bag.reader import BagReader
-from flapping_flight.bringup import find_executable, load_graph
+from flapping_flight.bringup import (find_executable, LaunchOptions, load_graph, plan,
+                                     processes)
 import pytest
 
 DOMAIN_ID = 80
@@ -112,9 +113,12 @@ def test_launch_sim_flies_the_installed_graph_and_records_it(tmp_path: Path) -> 
         run.kill()
     text = run.text()
     assert code == 0, text
-    # Every node ended on the launcher's SIGINT, within its wait (no SIGTERM, no SIGKILL).
-    for name in installed:
-        assert f'{name} stopped (' in text, text
+    # Every process (the flight stack shares one) ended on the launcher's SIGINT, within its
+    # wait (no SIGTERM, no SIGKILL).
+    launched = processes(plan(graph, LaunchOptions(only=tuple(installed), record=True)))
+    assert 'flight_stack' in [p.name for p in launched]
+    for launch in launched:
+        assert f'{launch.name} stopped (' in text, text
     assert 'sending SIGTERM' not in text and 'sending SIGKILL' not in text, text
     for name in ('sim_node', 'recorder_node'):
         assert f'{name} stopped (exit code 0)' in text, text

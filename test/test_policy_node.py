@@ -488,7 +488,8 @@ def test_graph_trigger_refused_on_the_ground_accepted_in_hover_refused_while_arm
     assert not again.success and 'an escape is in progress' in again.message, again.message
     stops = [x for x in flight.text.splitlines() if x.startswith('[launch]')]
     assert flight.code == 0, stops
-    assert '[launch] policy_node stopped (exit code 0)' in stops, stops
+    # The policy shares the flight stack's process (params/graph_sim.yaml).
+    assert '[launch] flight_stack stopped (exit code 0)' in stops, stops
 
 
 @pytest.mark.ros

@@ -2,19 +2,20 @@
 
 Follows the Jazzy examples: ``rclpy.init``, build the node, spin an executor, catch
 KeyboardInterrupt and ExternalShutdownException (SIGINT and SIGTERM), destroy the node and
-``try_shutdown``. The executor is the SingleThreadedExecutor: the experimental EventsExecutor of
-rclpy 7.1.6 costs half the CPU per message (RCLPY_PERF.md) but, measured here, never fires a
-wall-clock timer and never returns from ``spin()`` on SIGINT/SIGTERM, so it is opt-in
-(``$FLAPPING_FLIGHT_EXECUTOR=events``) for nodes without timers. Never the
-MultiThreadedExecutor. A node started with an invalid parameter exits with status 2 and a
-message naming the file and key.
+``try_shutdown``. The executor is `flapping_flight.nodes.executor.TickExecutor`, a
+SingleThreadedExecutor that calls subscription callbacks without rebuilding its wait set;
+``$FLAPPING_FLIGHT_EXECUTOR=single`` selects rclpy's own SingleThreadedExecutor (to compare, or
+should ours misbehave). The experimental EventsExecutor of rclpy 7.1.6, measured here, never
+fires a timer and never returns from ``spin()`` on SIGINT/SIGTERM, so it is only for
+experiments (``=events``) with nodes without timers. Never the MultiThreadedExecutor. A node
+started with an invalid parameter exits with status 2 and a message naming the file and key.
 """
 
 from __future__ import annotations
 
 import os
 import sys
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from .params import ParameterFileError
 
@@ -22,16 +23,22 @@ ENV_EXECUTOR = 'FLAPPING_FLIGHT_EXECUTOR'
 _SIGNAL_RETRIES = 3
 
 
-def make_executor() -> Any:
-    """Return the executor: SingleThreadedExecutor unless ``$FLAPPING_FLIGHT_EXECUTOR=events``."""
+EXECUTORS = ('tick', 'single', 'events')
+
+
+def make_executor(context: Any = None) -> Any:
+    """Return the executor ``$FLAPPING_FLIGHT_EXECUTOR`` names (tick, single, events; tick)."""
     from rclpy.executors import SingleThreadedExecutor
-    if os.environ.get(ENV_EXECUTOR, 'single') != 'events':
-        return SingleThreadedExecutor()
-    try:
+    name = os.environ.get(ENV_EXECUTOR, 'tick')
+    if name not in EXECUTORS:
+        raise ValueError(f'${ENV_EXECUTOR}: expected one of {", ".join(EXECUTORS)}, got {name!r}')
+    if name == 'single':
+        return SingleThreadedExecutor(context=context)
+    if name == 'events':
         from rclpy.experimental import EventsExecutor
-    except ImportError:
-        return SingleThreadedExecutor()
-    return EventsExecutor()
+        return EventsExecutor(context=context)
+    from .executor import TickExecutor
+    return TickExecutor(context=context)
 
 
 def _spin(executor: Any) -> None:
@@ -56,16 +63,30 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> int:
     The node may set an integer attribute ``exit_code`` (default 0) before it calls
     ``rclpy.shutdown`` itself, to end the process with that status.
     """
+    return run_nodes([factory], args)
+
+
+def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = None) -> int:
+    """Run several nodes in this process on one executor until shutdown; return the exit code.
+
+    The nodes are built in order on the default context (node-qualified ``--ros-args`` reach
+    each by its name) and spun by one `make_executor` executor, so their messages to each other
+    never leave the process. The exit code is the first non-zero ``exit_code`` of a node (2 for
+    an invalid parameter file). Every node built is closed and destroyed, in reverse order.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=sys.argv if args is None else args)
-    node = None
+    nodes: list[Any] = []
     code = 0
     try:
-        node = factory()
+        for factory in factories:
+            nodes.append(factory())
+        share_clock(nodes)
         executor = make_executor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         try:
             _spin(executor)
         finally:
@@ -81,7 +102,7 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> int:
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             code = code or int(getattr(node, 'exit_code', 0))
             close = getattr(node, 'close', None)
             if close is not None:
@@ -89,6 +110,26 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def share_clock(nodes: Sequence[Any]) -> int:
+    """Let the nodes on sim time share the first one's /clock subscription; return how many.
+
+    Each rclpy node on ``use_sim_time`` has a TimeSource subscribed to /clock; in one process
+    the others' would take every /clock message again (500 Hz each). Their clocks are attached
+    to the first node's TimeSource instead, which sets them all on each /clock, and their own
+    subscriptions are destroyed. A node whose ``use_sim_time`` is changed later keeps the shared
+    clock (the container runs the graph's nodes on one time base).
+    """
+    sim = [n for n in nodes if getattr(getattr(n, '_time_source', None), 'ros_time_is_active',
+                                       False)]
+    if len(sim) < 2:
+        return 0
+    source = sim[0]._time_source
+    for node in sim[1:]:
+        node._time_source.detach_node()
+        source.attach_clock(node.get_clock())
+    return len(sim) - 1
 
 
 class BackgroundNode:

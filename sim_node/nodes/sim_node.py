@@ -193,6 +193,12 @@ class SimNode(Node):
         self._publish(result)
 
     def _publish(self, result) -> None:
+        """Publish tick k's sensor samples, then /clock, then what only observers read.
+
+        /clock follows the samples the stack consumes (position_fusion_node takes the mocap
+        poses published before the /clock of a tick as that tick's), so the stack can run its
+        tick while the ground truth and the wing state are still being published.
+        """
         off = self._time_offset
         pubs = self._pubs
         for s in result.sensors.imu:
@@ -201,9 +207,12 @@ class SimNode(Node):
             pubs[MAG.name].publish(convert.mag_msg(_shift(s, off)))
         for s in result.sensors.mocap:
             pubs[MOCAP_POSE.name].publish(convert.pose_msg(_shift_mocap(s, off)))
+        from rosgraph_msgs.msg import Clock
         state = result.state
+        now = state.t + off
+        pubs[CLOCK_TOPIC.name].publish(Clock(clock=convert.to_stamp(now)))
         pubs[GROUND_TRUTH.name].publish(convert.odometry_msg(
-            state.t + off, state.position, state.quat, state.velocity, state.omega))
+            now, state.position, state.quat, state.velocity, state.omega))
         step = self._node.value.wing_state_substeps
         k0 = self.plant.k - self.plant.n_sub
         snap = result.snapshot
@@ -211,9 +220,6 @@ class SimNode(Node):
             pubs[WING_STATE.name].publish(convert.wing_state_msg(
                 (k0 + i) * self.plant.dt + off, snap[i, COL['wing_angles']],
                 snap[i, COL['wing_rates']]))
-        from rosgraph_msgs.msg import Clock
-        now = state.t + off
-        pubs[CLOCK_TOPIC.name].publish(Clock(clock=convert.to_stamp(now)))
         if now >= self._next_diag:
             self._diagnostics(now)
 

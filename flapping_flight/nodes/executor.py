@@ -1,0 +1,184 @@
+"""TickExecutor: rclpy's SingleThreadedExecutor with a direct path for subscription callbacks.
+
+Why: rclpy's executors rebuild their wait set from every entity of every node (a node has
+about twenty: six parameter services, the /clock subscription, one QoS-event waitable per
+publisher and subscription) on every wake-up, and wrap each callback in a Task. Measured on
+these machines that is 420-450 us of CPU per received message (RCLPY_PERF.md), which is what
+capped the lockstep graph below real time: marg_fusion_node alone receives five messages per
+2 ms tick. The EventsExecutor of rclpy 7.1.6 costs less but, measured here, never fires a timer
+and never returns from ``spin()`` on SIGINT/SIGTERM.
+
+What it does: one wait set of the nodes' subscriptions, timers, services, clients and guard
+conditions, rebuilt only when an entity is added or removed. A ready subscription is taken and
+its callback called directly, every ready one per wake-up. Anything else that is ready
+(a timer, a service request, a client's response, a guard condition, a pending task) is handed
+to the SingleThreadedExecutor's own machinery, unchanged. QoS-event waitables (incompatible
+QoS warnings) are not waited on; they are served by that machinery on every hand-over and at
+least every ``WAITABLE_PERIOD`` seconds. Coroutine subscription callbacks go the same way.
+Single-threaded like its base: one callback at a time, in the spinning thread.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from typing import Any
+
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
+from rclpy.utilities import timeout_sec_to_nsec
+
+try:
+    from rclpy._rclpy_pybind11 import InvalidHandle
+except ImportError:  # pragma: no cover - the name moved between rclpy releases
+    from rclpy.handle import InvalidHandle
+
+WAITABLE_PERIOD = 0.25  # s wall: QoS-event waitables are served at least this often
+
+
+class _WaitPlan:
+    """The entities of one wait, and how to dispatch a ready subscription."""
+
+    __slots__ = ('key', 'subs', 'timers', 'services', 'clients', 'guards', 'by_pointer',
+                 'slow_subs', 'node_guards', 'waitables', 'wait_set', 'adds')
+
+    def __init__(self, key: tuple, nodes: list, executor_guards: list, context: Any) -> None:
+        self.key = key
+        self.subs = []
+        self.slow_subs = []
+        self.timers = []
+        self.services = []
+        self.clients = []
+        self.node_guards = []
+        self.waitables = False
+        for node in nodes:
+            for sub in node.subscriptions:
+                if inspect.iscoroutinefunction(sub.callback):
+                    self.slow_subs.append(sub)
+                else:
+                    self.subs.append(sub)
+            self.timers.extend(node.timers)
+            self.services.extend(node.services)
+            self.clients.extend(node.clients)
+            self.node_guards.extend(node.guards)
+            self.waitables = self.waitables or any(True for _ in node.waitables)
+        self.guards = self.node_guards + executor_guards
+        self.by_pointer = {sub.handle.pointer: sub for sub in self.subs}
+        # One wait set for the plan's life, refilled before each wait (rcl_wait empties the
+        # slots of what was not ready): the calls that refill it, bound once.
+        self.wait_set = _rclpy.WaitSet(len(self.subs), len(self.guards), len(self.timers),
+                                       len(self.clients), len(self.services), 0, context.handle)
+        ws = self.wait_set
+        self.adds = ([(ws.add_subscription, e.handle) for e in self.subs]
+                     + [(ws.add_timer, e.handle) for e in self.timers]
+                     + [(ws.add_service, e.handle) for e in self.services]
+                     + [(ws.add_client, e.handle) for e in self.clients]
+                     + [(ws.add_guard_condition, e.handle) for e in self.guards])
+
+
+def _plan_key(nodes: list) -> tuple:
+    """Identify the entity sets of the nodes: their ids and list lengths."""
+    key = []
+    for node in nodes:
+        key.append(id(node))
+        key.append(len(node._subscriptions))
+        key.append(len(node._timers))
+        key.append(len(node._services))
+        key.append(len(node._clients))
+        key.append(len(node._guards))
+    return tuple(key)
+
+
+class TickExecutor(SingleThreadedExecutor):
+    """A SingleThreadedExecutor whose subscription callbacks skip the wait-set rebuild."""
+
+    def __init__(self, *, context: Any = None) -> None:
+        super().__init__(context=context)
+        self._plan: _WaitPlan | None = None
+        self._last_slow = time.monotonic()
+
+    def spin(self) -> None:
+        """Execute callbacks until shutdown."""
+        while self._context.ok() and not self._is_shutdown:
+            self.spin_once()
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        """Wait for work once; run every ready subscription callback, hand the rest over."""
+        nodes = self.get_nodes()
+        key = _plan_key(nodes)
+        plan = self._plan
+        if plan is None or plan.key != key:
+            plan = self._plan = _WaitPlan(key, nodes, [self._guard, self._sigint_gc],
+                                          self._context)
+        if plan.slow_subs or self._pending_tasks():
+            super().spin_once(timeout_sec)
+            return
+        if plan.waitables and time.monotonic() - self._last_slow > WAITABLE_PERIOD:
+            self._hand_over()
+        try:
+            ready = self._wait(plan, timeout_sec_to_nsec(timeout_sec))
+        except InvalidHandle:
+            self._plan = None  # an entity went away under us: rebuild next time
+            return
+        if ready is None:
+            return
+        subs_ready, other_ready = ready
+        by_pointer = plan.by_pointer
+        for pointer in subs_ready:
+            sub = by_pointer.get(pointer)
+            if sub is not None:
+                self._take_and_call(sub)
+        if other_ready:
+            self._hand_over()
+
+    def _wait(self, plan: _WaitPlan, timeout_nsec: int) -> tuple[list, bool] | None:
+        """Wait once on the plan's entities; return (ready subscriptions, other work ready)."""
+        wait_set = plan.wait_set
+        wait_set.clear_entities()
+        for add, handle in plan.adds:
+            add(handle)
+        wait_set.wait(timeout_nsec)
+        if self._is_shutdown or not self._context.ok():
+            return None
+        guards_ready = wait_set.get_ready_entities('guard_condition')
+        node_guard = False
+        for gc in plan.node_guards:
+            if gc.handle.pointer in guards_ready:
+                gc._executor_triggered = True  # the base executor runs its callback
+                node_guard = True
+        # The executor's own guard only wakes the wait (a node added, a task done, shutdown;
+        # the base triggers it after every callback it runs): work for the base only when a
+        # task is pending.
+        other = bool(node_guard or wait_set.get_ready_entities('timer')
+                     or wait_set.get_ready_entities('service')
+                     or wait_set.get_ready_entities('client')
+                     or (guards_ready and self._pending_tasks()))
+        return wait_set.get_ready_entities('subscription'), other
+
+    def _pending_tasks(self) -> bool:
+        """Return whether a task (a coroutine callback, a future's continuation) is not done."""
+        with self._tasks_lock:
+            if not self._tasks:
+                return False
+            self._tasks = [t for t in self._tasks if not t[0].done()]
+            return bool(self._tasks)
+
+    def _take_and_call(self, sub: Subscription) -> None:
+        try:
+            with sub.handle:
+                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+        except InvalidHandle:
+            self._plan = None
+            return
+        if msg_info is None:
+            return
+        if sub._callback_type is Subscription.CallbackType.MessageOnly:
+            sub.callback(msg_info[0])
+        else:
+            sub.callback(*msg_info)
+
+    def _hand_over(self) -> None:
+        """Let SingleThreadedExecutor run one round of everything ready (never blocks)."""
+        self._last_slow = time.monotonic()
+        super().spin_once(timeout_sec=0.0)

@@ -1,0 +1,165 @@
+"""TickExecutor and the node container: every kind of rclpy work is served, in one process.
+
+`flapping_flight.nodes.executor.TickExecutor` calls subscription callbacks itself and hands
+everything else to rclpy's SingleThreadedExecutor. It must serve what the graph's nodes rely on
+(subscriptions in publication order, wall and sim-time timers, services, clients' futures,
+coroutine callbacks, entities created and destroyed while spinning, MessageInfo callbacks) and
+must sleep when there is nothing to do. ``node_container`` must run several nodes of one
+process with their own names and parameters, and exit 2 naming a bad node list.
+"""
+
+import subprocess
+import sys
+import time
+
+from flapping_flight.nodes.container import node_class, NODE_CLASSES, parse_nodes
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+WAIT = 10.0  # s: bound of every wait
+
+
+@pytest.fixture
+def node():
+    from flapping_flight.nodes.executor import TickExecutor
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    n = rclpy.create_node('tick_executor_test', context=context)
+    executor = TickExecutor(context=context)
+    executor.add_node(n)
+    yield n, executor
+    executor.shutdown()
+    n.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def _spin_until(executor, done, timeout: float = WAIT) -> None:
+    end = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < end, 'timed out'
+        executor.spin_once(timeout_sec=0.05)
+
+
+@pytest.mark.ros
+def test_subscriptions_timers_services_and_clients_are_all_served(node) -> None:
+    from std_msgs.msg import Int32
+    from std_srvs.srv import Trigger
+    n, executor = node
+    got, infos, ticks = [], [], []
+    n.create_subscription(Int32, 'numbers', lambda m: got.append(m.data), 100)
+    n.create_subscription(Int32, 'numbers', lambda m, info: infos.append(info), 100)
+    n.create_timer(0.02, lambda: ticks.append(time.monotonic()))
+
+    def serve(request, response):
+        response.success, response.message = True, f'served after {len(got)}'
+        return response
+
+    n.create_service(Trigger, 'poke', serve)
+    client = n.create_client(Trigger, 'poke')
+    pub = n.create_publisher(Int32, 'numbers', 100)
+    _spin_until(executor, lambda: pub.get_subscription_count() == 2 and client.service_is_ready())
+    for i in range(50):
+        pub.publish(Int32(data=i))
+    future = client.call_async(Trigger.Request())
+    _spin_until(executor, lambda: len(got) == 50 and len(infos) == 50 and future.done()
+                and len(ticks) >= 5)
+    assert got == list(range(50))  # every message, in publication order
+    assert all('source_timestamp' in info for info in infos)
+    assert future.result().success
+    periods = [b - a for a, b in zip(ticks, ticks[1:])]
+    assert 0.01 < sorted(periods)[len(periods) // 2] < 0.04, periods
+
+
+@pytest.mark.ros
+def test_coroutine_callbacks_and_entities_added_while_spinning(node) -> None:
+    from std_msgs.msg import Int32
+    n, executor = node
+    got, late = [], []
+
+    async def on_number(msg) -> None:
+        got.append(msg.data)
+
+    pub = n.create_publisher(Int32, 'numbers', 10)
+    n.create_subscription(Int32, 'numbers', on_number, 10)
+    _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+    pub.publish(Int32(data=7))
+    _spin_until(executor, lambda: got == [7])
+    # A subscription created from a callback (the recorder does this) is waited on next time.
+    sub = n.create_subscription(Int32, 'late', lambda m: late.append(m.data), 10)
+    late_pub = n.create_publisher(Int32, 'late', 10)
+    _spin_until(executor, lambda: late_pub.get_subscription_count() == 1)
+    late_pub.publish(Int32(data=3))
+    _spin_until(executor, lambda: late == [3])
+    n.destroy_subscription(sub)
+    late_pub.publish(Int32(data=4))
+    for _ in range(5):
+        executor.spin_once(timeout_sec=0.02)
+    assert late == [3]
+
+
+@pytest.mark.ros
+def test_an_idle_executor_sleeps(node) -> None:
+    n, executor = node
+    n.create_timer(0.1, lambda: None)
+    cpu = time.process_time()
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.5)
+    assert time.process_time() - cpu < 0.2  # no busy loop on the executor's own guard
+
+
+def test_container_node_list_is_checked() -> None:
+    assert parse_nodes(['controller_node', 'fast=marg_fusion_node']) == [
+        ('controller_node', 'controller_node'), ('fast', 'marg_fusion_node')]
+    with pytest.raises(ValueError, match='recorder_node'):
+        parse_nodes(['recorder_node'])
+    with pytest.raises(ValueError, match='given twice'):
+        parse_nodes(['controller_node', 'controller_node'])
+    # Every hostable executable names the class its console script runs.
+    for executable in NODE_CLASSES:
+        cls = node_class(executable)
+        module = sys.modules[cls.__module__]
+        assert f'run_node({cls.__name__}' in open(module.__file__).read(), executable
+
+
+@pytest.mark.ros
+def test_container_exits_2_on_a_bad_node_list() -> None:
+    proc = subprocess.run([sys.executable, '-m', 'flapping_flight.nodes.container', '--node',
+                           'no_such_node', '--ros-args'], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert '--node no_such_node: expected NAME or NAME=EXECUTABLE' in proc.stderr
+
+
+@pytest.mark.ros
+def test_nodes_of_one_process_share_one_clock_subscription() -> None:
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from flapping_flight.nodes.executor import TickExecutor
+    from flapping_flight.nodes.runner import share_clock
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    sim = [Parameter('use_sim_time', value=True)]
+    nodes = [rclpy.create_node(f'clocked_{i}', context=context, parameter_overrides=sim)
+             for i in range(3)]
+    wall = rclpy.create_node('wall_clocked', context=context)
+    executor = TickExecutor(context=context)
+    try:
+        assert share_clock(nodes + [wall]) == 2
+        for n in nodes + [wall]:
+            executor.add_node(n)
+        pub = wall.create_publisher(Clock, '/clock', 10)
+        _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+        assert wall.count_subscribers('/clock') == 1
+        stamp = Clock()
+        stamp.clock.sec, stamp.clock.nanosec = 12, 345
+        _spin_until(executor, lambda: pub.publish(stamp) or all(
+            n.get_clock().now().nanoseconds == 12_000_000_345 for n in nodes))
+        assert wall.get_clock().now().nanoseconds > 1_000_000_000_000_000_000
+    finally:
+        executor.shutdown()
+        for n in nodes + [wall]:
+            n.destroy_node()
+        rclpy.try_shutdown(context=context)
