@@ -1,9 +1,10 @@
 """Helpers of the node-process tests: start node executables, and a probe node in the test.
 
 `Processes` starts console scripts of the venv on one ROS domain (logs to files, every wait
-bounded) and stops them in its ``close``: SIGINT, then SIGKILL after a bound. `Probe` is an rclpy
-node in its own context, spun by a thread, that records sim/ground_truth, /diagnostics and
-/clock and calls services with a bounded wait.
+bounded) and stops them in its ``close``: SIGINT, then SIGKILL after a bound. `Launch` runs
+``flapping-flight launch`` and collects its prefixed output lines. `Probe` is an rclpy node in
+its own context, spun by a thread, that records sim/ground_truth, /diagnostics and /clock and
+calls services with a bounded wait.
 """
 
 from __future__ import annotations
@@ -74,6 +75,60 @@ class Processes:
                 proc.kill()
                 codes[name] = proc.wait(timeout=STOP_TIMEOUT)
         return codes
+
+
+class Launch:
+    """A ``flapping-flight launch`` process whose output lines are collected as they come."""
+
+    def __init__(self, *args: str) -> None:
+        cmd = [sys.executable, '-m', 'flapping_flight.cli', 'launch', *args]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        self.lines: list[str] = []
+        self.readers = [threading.Thread(target=self._collect, args=(s,), daemon=True)
+                        for s in (self.proc.stdout, self.proc.stderr)]
+        for r in self.readers:
+            r.start()
+
+    def _collect(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip('\n'))
+
+    def wait_for(self, *needles: tuple[str, str], timeout: float) -> list[str]:
+        """Wait for one line per (prefix, text) pair; return those lines (AssertionError)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            found = [next((x for x in list(self.lines) if x.startswith(p) and t in x), None)
+                     for p, t in needles]
+            if all(found):
+                return found
+            assert self.proc.poll() is None, self.text()
+            time.sleep(0.05)
+        raise AssertionError(f'no {needles} within {timeout} s:\n{self.text()}')
+
+    def stop(self, timeout: float = 30.0) -> tuple[int, float]:
+        """SIGINT the launcher (SIGKILL after `timeout`); return its status and the seconds."""
+        t0 = time.monotonic()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait(timeout=STOP_TIMEOUT)
+        for r in self.readers:
+            r.join(timeout=5.0)
+        return code, time.monotonic() - t0
+
+    def kill(self) -> None:
+        """SIGKILL the launcher if it still runs (its children die with it)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=STOP_TIMEOUT)
+
+    def text(self) -> str:
+        """Return every line so far."""
+        return '\n'.join(self.lines)
 
 
 class Probe:

@@ -6,80 +6,31 @@ must reach them (the seed and mode in sim_node's start log), SIGINT must stop bo
 """
 
 from pathlib import Path
-import signal
-import subprocess
-import sys
-import threading
 import time
 
 from flapping_flight.bag.reader import BagReader
 from flapping_flight.bringup import (find_executable, LaunchOptions, load_graph, plan,
                                      processes)
+from nodes_graph import Launch
 import pytest
 
 DOMAIN_ID = 80
 START_TIMEOUT = 30.0  # s; sim_node builds the MuJoCo model and may compile numba code
 
 
-class _Run:
-    """A ``flapping-flight launch`` process whose output lines are collected as they come."""
-
-    def __init__(self, *args: str) -> None:
-        cmd = [sys.executable, '-m', 'flapping_flight.cli', 'launch', *args]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True)
-        self.lines: list[str] = []
-        self.readers = [threading.Thread(target=self._collect, args=(s,), daemon=True)
-                        for s in (self.proc.stdout, self.proc.stderr)]
-        for r in self.readers:
-            r.start()
-
-    def _collect(self, stream) -> None:
-        for line in stream:
-            self.lines.append(line.rstrip('\n'))
-
-    def wait_for(self, *needles: tuple[str, str], timeout: float = START_TIMEOUT) -> list[str]:
-        """Wait for one line per (prefix, text) pair; return those lines."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            found = [next((x for x in list(self.lines) if x.startswith(p) and t in x), None)
-                     for p, t in needles]
-            if all(found):
-                return found
-            assert self.proc.poll() is None, self.text()
-            time.sleep(0.05)
-        raise AssertionError(f'no {needles} within {timeout} s:\n{self.text()}')
-
-    def stop(self, timeout: float = 20.0) -> tuple[int, float]:
-        """SIGINT the launcher; return its exit status and the seconds it took."""
-        t0 = time.monotonic()
-        self.proc.send_signal(signal.SIGINT)
-        code = self.proc.wait(timeout=timeout)
-        for r in self.readers:
-            r.join(timeout=5.0)
-        return code, time.monotonic() - t0
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=5.0)
-
-    def text(self) -> str:
-        return '\n'.join(self.lines)
-
-
 @pytest.mark.ros
 def test_launch_sim_starts_and_stops_the_real_nodes(tmp_path: Path) -> None:
     bag = tmp_path / 'run.mcap'
-    run = _Run('sim', '--only', 'sim_node', 'recorder_node', '--bag', str(bag), '--seed', '5',
-               '--mode', 'realtime', '--domain-id', str(DOMAIN_ID))
+    run = Launch('sim', '--only', 'sim_node', 'recorder_node', '--bag', str(bag), '--seed', '5',
+                 '--mode', 'realtime', '--domain-id', str(DOMAIN_ID))
     try:
         ready, recording = run.wait_for(('[sim_node]', 'ready'),
-                                        ('[recorder_node]', 'recording to'))
+                                        ('[recorder_node]', 'recording to'),
+                                        timeout=START_TIMEOUT)
         # The launcher's --seed and --mode beat sim.yaml's own sim_node section.
         assert 'realtime plant ready' in ready and 'seed 5' in ready, ready
         assert str(bag) in recording
-        code, seconds = run.stop()
+        code, seconds = run.stop(timeout=20.0)
     finally:
         run.kill()
     lines, text = run.lines, run.text()
@@ -100,15 +51,17 @@ def test_launch_sim_flies_the_installed_graph_and_records_it(tmp_path: Path) -> 
     if 'controller_node' not in installed:
         pytest.skip('the flight stack nodes are not installed yet: nothing closes the loop')
     bag = tmp_path / 'flight.mcap'
-    run = _Run('sim', '--only', *installed, '--bag', str(bag), '--domain-id', str(DOMAIN_ID + 1))
+    run = Launch('sim', '--only', *installed, '--bag', str(bag), '--domain-id',
+                 str(DOMAIN_ID + 1))
     try:
-        run.wait_for(('[sim_node]', 'controller seen: starting the plant'))
+        run.wait_for(('[sim_node]', 'controller seen: starting the plant'),
+                     timeout=START_TIMEOUT)
         # Let the lockstep loop run for a while (the recorder subscribes within 0.5 s).
         end = time.monotonic() + 3.0
         while time.monotonic() < end:
             assert run.proc.poll() is None, run.text()
             time.sleep(0.1)
-        code, seconds = run.stop()
+        code, seconds = run.stop(timeout=20.0)
     finally:
         run.kill()
     text = run.text()

@@ -34,7 +34,6 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 from flapping_flight.control import Estimate, Mode, TELEMETRY_LABELS
@@ -42,7 +41,7 @@ from flapping_flight.geometry import euler_to_quat
 from flapping_flight.interfaces import (CONTROLLER_STATE, ESCAPE_TRIGGER, GROUND_TRUTH,
                                         POLICY_RESIDUAL, POLICY_STATE, SETPOINT_JUMP, TAKEOFF)
 from flapping_flight.nodes import convert
-from nodes_graph import Probe
+from nodes_graph import Launch, Probe
 import numpy as np
 from policy import obs_spec
 from policy.config import load_config
@@ -319,46 +318,6 @@ def _save_actor(folder: Path, spec_change: dict | None = None,
     return save_actor(folder, actor, meta)
 
 
-class _Launch:
-    """``flapping-flight launch`` with its output lines collected."""
-
-    def __init__(self, *args: str) -> None:
-        cmd = [sys.executable, '-m', 'flapping_flight.cli', 'launch', *args]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._collect, daemon=True)
-        self._reader.start()
-
-    def _collect(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    def text(self) -> str:
-        return '\n'.join(self.lines)
-
-    def wait_line(self, prefix: str, needle: str, timeout: float) -> str:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for line in list(self.lines):
-                if line.startswith(prefix) and needle in line:
-                    return line
-            assert self.proc.poll() is None, self.text()
-            time.sleep(0.05)
-        raise AssertionError(f'no {prefix} {needle!r} within {timeout} s:\n{self.text()}')
-
-    def stop(self, timeout: float = 30.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            code = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            code = self.proc.wait(timeout=10.0)
-        self._reader.join(timeout=5.0)
-        return code
-
-
 class _Flight:
     """What the graph flight recorded."""
 
@@ -417,8 +376,8 @@ def trained_with_overrides(tmp_path_factory) -> tuple[subprocess.Popen, Path]:
 def flight(tmp_path_factory, refused, trained_with_overrides) -> _Flight:
     rec = _Flight()
     rec.weights = _save_actor(Path(tmp_path_factory.mktemp('weights')) / 'test-actor')
-    run = _Launch('sim', '--only', *NODES, '--domain-id', str(DOMAIN),
-                  '--set', f'policy_node.weights={rec.weights}')
+    run = Launch('sim', '--only', *NODES, '--domain-id', str(DOMAIN),
+                 '--set', f'policy_node.weights={rec.weights}')
     probe = Probe(DOMAIN)
 
     def on_odom(msg) -> None:
@@ -451,7 +410,7 @@ def flight(tmp_path_factory, refused, trained_with_overrides) -> _Flight:
     probe.subscribe(POLICY_STATE, on_state)
     probe.subscribe(SETPOINT_JUMP, on_jump)
     try:
-        run.wait_line('[policy_node]', 'policy ready', START)
+        run.wait_for(('[policy_node]', 'policy ready'), timeout=START)
         probe.wait_for(lambda: max(rec.odom, default=0) * 1e-9 >= 0.3, START, 'odom flowing')
         rec.replies['ground'] = probe.call(ESCAPE_TRIGGER)
         probe.wait_for(lambda: rec.now() >= T_TAKEOFF, FLIGHT, 'alignment on the ground')
@@ -468,7 +427,7 @@ def flight(tmp_path_factory, refused, trained_with_overrides) -> _Flight:
         probe.wait_for(lambda: rec.now() >= t_end + 0.1, FLIGHT, 'hover after the escape')
     finally:
         probe.close()
-        rec.code = run.stop()
+        rec.code, _ = run.stop()
         rec.text = run.text()
     return rec
 

@@ -68,7 +68,7 @@ from flapping_flight.estimation.load import load_gravity
 from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, LAND, MANEUVER, ODOM,
                                         POLICY_RESIDUAL, qos_profile, SETPOINT, SETPOINT_JUMP,
                                         TAKEOFF, TRACK, WINGBEAT_CMD, WORLD_FRAME)
-from flapping_flight.nodes import convert
+from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array, ERROR, OK, WARN
 from flapping_flight.nodes.params import (ConfigParameters, ParameterFileError,
                                           params_files_from_argv)
@@ -141,9 +141,11 @@ class ControllerNode(Node):
         # Created before policy/residual's: a ready jump is taken before a ready residual.
         self.create_subscription(SETPOINT_JUMP.msg_type, SETPOINT_JUMP.name,
                                  self._on_setpoint_jump, qos_profile(SETPOINT_JUMP.qos))
+        # Raw: the hot path decodes and encodes its CDR itself (`wire`).
         self.create_subscription(POLICY_RESIDUAL.msg_type, POLICY_RESIDUAL.name,
-                                 self._on_residual, qos_profile(POLICY_RESIDUAL.qos))
-        self.create_subscription(ODOM.msg_type, ODOM.name, self._on_odom, qos_profile(ODOM.qos))
+                                 self._on_residual, qos_profile(POLICY_RESIDUAL.qos), raw=True)
+        self.create_subscription(ODOM.msg_type, ODOM.name, self._on_odom, qos_profile(ODOM.qos),
+                                 raw=True)
         self.create_subscription(SETPOINT.msg_type, SETPOINT.name, self._on_setpoint,
                                  qos_profile(SETPOINT.qos))
         self.create_service(TAKEOFF.srv_type, TAKEOFF.name, self._on_takeoff)
@@ -192,8 +194,8 @@ class ControllerNode(Node):
             self._drain()
 
     # --------------------------------------------------------------------- ticks
-    def _on_odom(self, msg) -> None:
-        est = convert.estimate_fields(msg)
+    def _on_odom(self, buf: bytes) -> None:
+        est = wire.estimate_fields(buf)
         newest = self._queue[-1].t if self._queue else self.t
         if newest is not None and not est.t > newest:
             self.counters['stale_odom'] += 1
@@ -244,11 +246,11 @@ class ControllerNode(Node):
         residual = self.inbox.pick(t)
         command, telemetry = self.stack.control_step(t, est, residual)
         self.t = t
-        self._pub_cmd.publish(convert.command_msg(command, t))
+        self._pub_cmd.publish(wire.command(command, t))
         n = self.counters['ticks']
         self.counters['ticks'] = n + 1
         if n % self._node.value.telemetry_decimation == 0:
-            self._pub_state.publish(convert.labelled_array_msg(telemetry, TELEMETRY_LABELS))
+            self._pub_state.publish(wire.labelled_array(telemetry, TELEMETRY_LABELS))
         self._after_request()
         if self._diag.due(t):
             self._diagnostics(t)
@@ -274,9 +276,9 @@ class ControllerNode(Node):
         self.get_logger().warn(f'maneuver ended {when}: {why}')
 
     # ------------------------------------------------------------------ residuals
-    def _on_residual(self, msg) -> None:
+    def _on_residual(self, buf: bytes) -> None:
         try:
-            values, stamp = convert.command_fields(msg)
+            values, stamp = wire.command_fields(buf)
         except convert.MalformedCommand as exc:
             self.counters['rejected_residuals'] += 1
             self.get_logger().warn(f'rejected {POLICY_RESIDUAL.name}: {exc}',

@@ -27,7 +27,7 @@ from flapping_flight.estimation import MargConfig, MargFilter
 from flapping_flight.estimation.load import (load_gravity, load_wingbeat_frequency, MARG_KEY,
                                              MARG_NODE)
 from flapping_flight.interfaces import DIAGNOSTICS, IMU_FUSED, IMU_RAW, MAG, qos_profile
-from flapping_flight.nodes import convert
+from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
@@ -67,9 +67,11 @@ class MargFusionNode(Node):
                                           qos_profile(IMU_FUSED.qos))
         self._diag_pub = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
+        # Raw: the hot path decodes and encodes its CDR itself (`wire`).
         self.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, self._on_imu,
-                                 qos_profile(IMU_RAW.qos))
-        self.create_subscription(MAG.msg_type, MAG.name, self._on_mag, qos_profile(MAG.qos))
+                                 qos_profile(IMU_RAW.qos), raw=True)
+        self.create_subscription(MAG.msg_type, MAG.name, self._on_mag, qos_profile(MAG.qos),
+                                 raw=True)
         self.get_logger().info(
             f'MARG fusion ready: {self.period * 1e3:g} ms ticks, prefilter '
             f'{self._marg.value.window * 1e3:.3g} ms')
@@ -84,20 +86,20 @@ class MargFusionNode(Node):
         self._diag = Periodic(cfg.diagnostics_period)
 
     # ------------------------------------------------------------------- samples
-    def _on_imu(self, msg) -> None:
-        sample = convert.imu_sample(msg)
+    def _on_imu(self, buf: bytes) -> None:
+        sample = wire.imu_sample(buf)
         self._run(self.assembler.add(IMU_STREAM, seconds_ns(sample.t), sample))
 
-    def _on_mag(self, msg) -> None:
-        sample = convert.mag_sample(msg)
+    def _on_mag(self, buf: bytes) -> None:
+        sample = wire.mag_sample(buf)
         self._run(self.assembler.add(MAG_STREAM, seconds_ns(sample.t), sample))
 
     def _run(self, closed: list) -> None:
         for k, samples in closed:
             t = self.assembler.tick_end(k)
             att, tick_imu = self.stack.attitude_step(t, samples[IMU_STREAM], samples[MAG_STREAM])
-            self._pub.publish(convert.fused_imu_msg(t, att.quat, att.omega, tick_imu.accel,
-                                                    att.healthy))
+            self._pub.publish(wire.fused_imu(t, att.quat, att.omega, tick_imu.accel,
+                                             att.healthy))
             self.ticks += 1
             if self._last is None:
                 self.get_logger().info(f'first tick: t={t:.3f} s, {len(samples[IMU_STREAM])} IMU '

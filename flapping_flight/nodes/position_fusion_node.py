@@ -41,7 +41,7 @@ from flapping_flight.estimation.load import (load_gravity, MARG_KEY, MARG_NODE, 
                                              POSITION_NODE)
 from flapping_flight.interfaces import (CLOCK_TOPIC, DIAGNOSTICS, IMU_FUSED, MOCAP_POSE, ODOM,
                                         qos_profile)
-from flapping_flight.nodes import convert
+from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
@@ -89,13 +89,14 @@ class PositionFusionNode(Node):
         self._pub = self.create_publisher(ODOM.msg_type, ODOM.name, qos_profile(ODOM.qos))
         self._diag_pub = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
+        # Raw: the hot path decodes and encodes its CDR itself (`wire`).
         self.create_subscription(MOCAP_POSE.msg_type, MOCAP_POSE.name, self._on_mocap,
-                                 qos_profile(MOCAP_POSE.qos))
+                                 qos_profile(MOCAP_POSE.qos), raw=True)
         if self._gate:
             self.create_subscription(CLOCK_TOPIC.msg_type, CLOCK_TOPIC.name, self._on_clock,
-                                     qos_profile(CLOCK_TOPIC.qos))
+                                     qos_profile(CLOCK_TOPIC.qos), raw=True)
         self.create_subscription(IMU_FUSED.msg_type, IMU_FUSED.name, self._on_imu,
-                                 qos_profile(IMU_FUSED.qos))
+                                 qos_profile(IMU_FUSED.qos), raw=True)
         self.get_logger().info('position fusion ready' + (
             f': ticks wait for {CLOCK_TOPIC.name} (use_sim_time)' if self._gate else ''))
 
@@ -109,7 +110,7 @@ class PositionFusionNode(Node):
         self._diag = Periodic(cfg.diagnostics_period)
 
     # --------------------------------------------------------------------- inputs
-    def _on_mocap(self, msg, info: dict) -> None:
+    def _on_mocap(self, buf: bytes, info: dict) -> None:
         self.counters['mocap_received'] += 1
         src = info['source_timestamp']
         if self._boundary is not None and src <= self._boundary:
@@ -118,16 +119,16 @@ class PositionFusionNode(Node):
                 f'{MOCAP_POSE.name} published before the /clock of the fused tick '
                 f't={self._t_last:.6f} s arrived after it: fused one tick late',
                 throttle_duration_sec=1.0)
-        self._mocap.append((src, convert.mocap_sample(msg, float('nan'))))
+        self._mocap.append((src, wire.mocap_sample(buf, float('nan'))))
 
-    def _on_clock(self, msg, info: dict) -> None:
-        self._clock_ns = seconds_ns(convert.from_stamp(msg.clock))
+    def _on_clock(self, buf: bytes, info: dict) -> None:
+        self._clock_ns = wire.clock_ns(buf)
         self._clocks.append((self._clock_ns, info['source_timestamp']))
         while self._pending and seconds_ns(self._pending[0][0]) <= self._clock_ns:
             self._tick(*self._pending.popleft())
 
-    def _on_imu(self, msg) -> None:
-        fields = convert.fused_imu_fields(msg)
+    def _on_imu(self, buf: bytes) -> None:
+        fields = wire.fused_imu_fields(buf)
         if self._gate and (self._pending or self._clock_ns is None
                            or seconds_ns(fields[0]) > self._clock_ns):
             self._pending.append(fields)
@@ -166,7 +167,7 @@ class PositionFusionNode(Node):
         pos = self.stack.position_step(t, tick_imu, quat, mocap)
         est = Estimate(pos.t, pos.position, pos.velocity, quat, tick_imu.gyro, pos.healthy,
                        attitude_healthy)
-        self._pub.publish(convert.estimate_msg(est, pos.covariance))
+        self._pub.publish(wire.estimate(est, pos.covariance))
         self.counters['ticks'] += 1
         if self._healthy is not None and self._healthy != pos.healthy:
             self.get_logger().info(f'position {"healthy" if pos.healthy else "unhealthy"} at '

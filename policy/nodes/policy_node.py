@@ -46,7 +46,7 @@ from flapping_flight.config import ConfigError, load_params, resolve, unflatten
 from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, ESCAPE_TRIGGER, MANEUVER,
                                         ODOM, POLICY_RESIDUAL, POLICY_STATE, qos_profile,
                                         SETPOINT, SETPOINT_JUMP)
-from flapping_flight.nodes import convert
+from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import (ConfigParameters, ParameterFileError,
                                           params_files_from_argv)
@@ -116,11 +116,6 @@ def _as_type(kind: Any, value: Any) -> Any:
     return value
 
 
-def _labels(msg: Any) -> str:
-    dims = msg.layout.dim
-    return dims[0].label if dims else ''
-
-
 class PolicyNode(Node):
     """The escape trigger, the residual stream and the release, around `EscapeSession`."""
 
@@ -165,9 +160,12 @@ class PolicyNode(Node):
                                                 qos_profile(POLICY_STATE.qos))
         self._pub_diag = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
+        # Raw: the 500 Hz inputs are decoded from their CDR directly (`wire`).
         self.create_subscription(CONTROLLER_STATE.msg_type, CONTROLLER_STATE.name,
-                                 self._on_controller, qos_profile(CONTROLLER_STATE.qos))
-        self.create_subscription(ODOM.msg_type, ODOM.name, self._on_odom, qos_profile(ODOM.qos))
+                                 self._on_controller, qos_profile(CONTROLLER_STATE.qos),
+                                 raw=True)
+        self.create_subscription(ODOM.msg_type, ODOM.name, self._on_odom, qos_profile(ODOM.qos),
+                                 raw=True)
         self._maneuver = self.create_client(MANEUVER.srv_type, MANEUVER.name)
         self.create_service(ESCAPE_TRIGGER.srv_type, ESCAPE_TRIGGER.name, self._on_trigger)
         self.create_timer(TIMER_PERIOD, self._on_timer, clock=self._steady)
@@ -262,14 +260,19 @@ class PolicyNode(Node):
         self._diag = Periodic(cfg.diagnostics_period)
 
     # ------------------------------------------------------------------- inputs
-    def _on_odom(self, msg) -> None:
-        est = convert.estimate_fields(msg)
+    def _on_odom(self, buf: bytes) -> None:
+        est = wire.estimate_fields(buf)
         self._run(self.session.on_odom(est))
         if self._diag.due(est.t):
             self._diagnostics(est.t)
 
-    def _on_controller(self, msg) -> None:
-        labels = _labels(msg)
+    def _on_controller(self, buf: bytes) -> None:
+        try:
+            labels, data = wire.array_fields(buf)
+        except ValueError as exc:
+            self.get_logger().warn(f'{CONTROLLER_STATE.name} unreadable: {exc}',
+                                   throttle_duration_sec=1.0)
+            return
         if self._state_index is None or self._state_index[0] != labels:
             names = labels.split(',')
             missing = [f for f in STATE_FIELDS if f not in names]
@@ -278,7 +281,7 @@ class PolicyNode(Node):
                                        throttle_duration_sec=1.0)
                 return
             self._state_index = (labels, tuple(names.index(f) for f in STATE_FIELDS))
-        idx, data = self._state_index[1], msg.data
+        idx = self._state_index[1]
         if len(data) <= max(idx):
             return
         t, mode, maneuver, x, y, z, yaw = (float(data[i]) for i in idx)
@@ -320,7 +323,7 @@ class PolicyNode(Node):
     def _run(self, requests: list) -> None:
         for req in requests:
             if isinstance(req, ResidualOut):
-                self._pub_residual.publish(convert.command_msg(req.values, req.t))
+                self._pub_residual.publish(wire.command(req.values, req.t))
             elif isinstance(req, SetpointOut):
                 pub = self._pub_jump if req.jump else self._pub_setpoint
                 pub.publish(convert.setpoint_msg(req.t, req.position, req.yaw))

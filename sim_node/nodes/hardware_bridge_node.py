@@ -57,7 +57,7 @@ from typing import Any
 from flapping_flight.config import ConfigError, load_params
 from flapping_flight.interfaces import (ARM, DIAGNOSTICS, DISARM, IMU_RAW, MAG, qos_profile,
                                         WINGBEAT_CMD)
-from flapping_flight.nodes import convert
+from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
@@ -117,7 +117,7 @@ class HardwareBridgeNode(Node):
         self._diag_pub = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
         self.create_subscription(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name, self._on_command,
-                                 qos_profile(WINGBEAT_CMD.qos))
+                                 qos_profile(WINGBEAT_CMD.qos), raw=True)
         self.create_service(ARM.srv_type, ARM.name, lambda req, res: self._arm(True, res))
         self.create_service(DISARM.srv_type, DISARM.name,
                             lambda req, res: self._arm(False, res))
@@ -177,9 +177,9 @@ class HardwareBridgeNode(Node):
     def _publish(self, out: Received) -> None:
         log = self.get_logger()
         for s in out.imu:
-            self._imu_pub.publish(convert.imu_msg(s))
+            self._imu_pub.publish(wire.imu_raw(s))
         for m in out.mag:
-            self._mag_pub.publish(convert.mag_msg(m))
+            self._mag_pub.publish(wire.mag(m))
         for ack in out.acks:
             if ack.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                 self._ack = ack
@@ -191,9 +191,9 @@ class HardwareBridgeNode(Node):
                 log.info(event)
 
     # ---------------------------------------------------------------------- graph side
-    def _on_command(self, msg) -> None:
+    def _on_command(self, buf: bytes) -> None:
         try:
-            cmd, stamp = convert.command_fields(msg)
+            cmd, stamp = wire.command_fields(buf)
         except convert.MalformedCommand as exc:
             with self._lock:
                 self.core.count_malformed_command()

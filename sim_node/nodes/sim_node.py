@@ -27,7 +27,7 @@ from flapping_flight.config import load_params, spec
 from flapping_flight.interfaces import (CLOCK_TOPIC, DIAGNOSTICS, GROUND_TRUTH, IMU_RAW, MAG,
                                         MOCAP_POSE, qos_profile, SIM_RESET, WING_STATE,
                                         WINGBEAT_CMD)
-from flapping_flight.nodes import convert
+from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array, ERROR, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters
 from flapping_flight.nodes.runner import run_node
@@ -87,7 +87,7 @@ class SimNode(Node):
                       for t in (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, GROUND_TRUTH, WING_STATE,
                                 DIAGNOSTICS)}
         self.create_subscription(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name, self._on_command,
-                                 qos_profile(WINGBEAT_CMD.qos))
+                                 qos_profile(WINGBEAT_CMD.qos), raw=True)
         self.create_service(SIM_RESET.srv_type, SIM_RESET.name, self._on_reset)
         self.exit_code = 0
         self._time_offset = 0.0
@@ -128,9 +128,9 @@ class SimNode(Node):
         return response
 
     # ------------------------------------------------------------------------ commands
-    def _on_command(self, msg) -> None:
+    def _on_command(self, buf: bytes) -> None:
         try:
-            cmd, stamp = convert.command_fields(msg)
+            cmd, stamp = wire.command_fields(buf)
         except convert.MalformedCommand as exc:
             self.counters['rejected_commands'] += 1
             self.get_logger().warn(f'rejected {WINGBEAT_CMD.name}: {exc}; holding the last '
@@ -202,22 +202,21 @@ class SimNode(Node):
         off = self._time_offset
         pubs = self._pubs
         for s in result.sensors.imu:
-            pubs[IMU_RAW.name].publish(convert.imu_msg(_shift(s, off)))
+            pubs[IMU_RAW.name].publish(wire.imu_raw(_shift(s, off)))
         for s in result.sensors.mag:
-            pubs[MAG.name].publish(convert.mag_msg(_shift(s, off)))
+            pubs[MAG.name].publish(wire.mag(_shift(s, off)))
         for s in result.sensors.mocap:
-            pubs[MOCAP_POSE.name].publish(convert.pose_msg(_shift_mocap(s, off)))
-        from rosgraph_msgs.msg import Clock
+            pubs[MOCAP_POSE.name].publish(wire.pose(_shift_mocap(s, off)))
         state = result.state
         now = state.t + off
-        pubs[CLOCK_TOPIC.name].publish(Clock(clock=convert.to_stamp(now)))
-        pubs[GROUND_TRUTH.name].publish(convert.odometry_msg(
+        pubs[CLOCK_TOPIC.name].publish(wire.clock(now))
+        pubs[GROUND_TRUTH.name].publish(wire.odometry(
             now, state.position, state.quat, state.velocity, state.omega))
         step = self._node.value.wing_state_substeps
         k0 = self.plant.k - self.plant.n_sub
         snap = result.snapshot
         for i in range((-k0) % step, snap.shape[0], step):
-            pubs[WING_STATE.name].publish(convert.wing_state_msg(
+            pubs[WING_STATE.name].publish(wire.wing_state(
                 (k0 + i) * self.plant.dt + off, snap[i, COL['wing_angles']],
                 snap[i, COL['wing_rates']]))
         if now >= self._next_diag:

@@ -1,0 +1,81 @@
+"""Real time through the graph: the simulated robot hovers 10 s paced to the wall clock.
+
+``flapping-flight launch sim --mode realtime`` (the default graph: sim_node and the flight stack
+in its one process, params/graph_sim.yaml) on its own domain. The plant runs at the wall
+clock's pace and applies the newest command, so the stack must keep up on this machine: after
+the takeoff the robot must hold the hover point within a wing length for 10 s of sim time,
+which must have taken about 10 s of wall time, without FAILSAFE.
+"""
+
+import math
+import time
+
+from flapping_flight.config import load_params
+from flapping_flight.interfaces import DIAGNOSTICS, GROUND_TRUTH, TAKEOFF
+from flapping_flight.nodes import convert
+from nodes_graph import Launch, Probe
+import numpy as np
+import pytest
+from sim_node.plant import load_plant_config
+
+DOMAIN = 74
+START = 60.0        # s wall: graph up, estimators healthy
+HOVER_WAIT = 30.0   # s wall: takeoff to HOVER
+HOLD = 10.0         # s sim of hover judged
+SETTLE = 1.0        # s sim after HOVER before the judged window
+#: The bound of "holds the hover": a wing length (70 mm), as the mocap-dropout test's.
+WING_LENGTH = load_plant_config().vehicle.aero.wing_length
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_realtime_graph_holds_the_hover_for_ten_seconds() -> None:
+    altitude = load_params('stack', node='controller_node')[
+        'controller']['reference']['sequencer']['hover_altitude']
+    gt: list[tuple[float, float, np.ndarray]] = []
+    sim_diag: list[dict[str, str]] = []
+
+    def on_gt(msg) -> None:
+        t, p, *_ = convert.odometry_fields(msg)
+        gt.append((time.monotonic(), t, p))
+
+    def on_diag(msg) -> None:
+        for s in msg.status:
+            if s.name == 'sim_node':
+                sim_diag.append({kv.key: kv.value for kv in s.values})
+
+    run = Launch('sim', '--mode', 'realtime', '--domain-id', str(DOMAIN))
+    probe = Probe(DOMAIN)
+    probe.subscribe(GROUND_TRUTH, on_gt, depth=100)
+    probe.subscribe(DIAGNOSTICS, on_diag)
+    try:
+        probe.wait_for(lambda: len(gt) > 100, START, 'plant running')
+        end = time.monotonic() + START
+        reply = probe.call(TAKEOFF)
+        while not reply.success:  # the estimators align first
+            assert time.monotonic() < end, reply.message
+            time.sleep(0.3)
+            reply = probe.call(TAKEOFF)
+        line, = run.wait_for(('[controller_node]', 'mode HOVER'), timeout=HOVER_WAIT)
+        with probe.lock:
+            t_hover = gt[-1][1]
+        probe.wait_for(lambda: gt[-1][1] >= t_hover + SETTLE + HOLD, HOLD * 3, 'ten seconds')
+    finally:
+        probe.close()
+        code, _ = run.stop()
+    text = run.text()
+    assert 'FAILSAFE' not in text, text
+    assert code == 0, text
+    window = [(w, t, p) for w, t, p in gt if t_hover + SETTLE <= t <= t_hover + SETTLE + HOLD]
+    assert window[-1][1] - window[0][1] > HOLD - 0.1
+    errors = [float(np.linalg.norm(p - [0.0, 0.0, altitude])) for _, _, p in window]
+    assert max(errors) < WING_LENGTH, f'max {max(errors):.3f} m from the hover point'
+    # Paced to the wall clock: the sim seconds took as many wall seconds (within 5 %).
+    wall = window[-1][0] - window[0][0]
+    sim = window[-1][1] - window[0][1]
+    assert math.isclose(wall, sim, rel_tol=0.05), (wall, sim)
+    last = sim_diag[-1]
+    print(f'\nrealtime hover: max error {max(errors) * 1e3:.1f} mm, rms '
+          f'{math.sqrt(np.mean(np.square(errors))) * 1e3:.1f} mm over {sim:.1f} s; sim_node '
+          f'ticks {last["ticks"]}, late commands {last["late_commands"]}, lost ticks '
+          f'{last["lost_ticks"]}')
