@@ -65,7 +65,7 @@ _NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*$')
 #: An rclpy log line (``[INFO] [1797291917.61] [controller_node]: ...``, colours allowed).
 _LOG_LINE = re.compile(r'(?:\x1b\[[0-9;]*m)?\[[A-Z]+\] \[[0-9.]+\] \[([A-Za-z0-9_.]+)\]')
 _ENTRY_KEYS = ('name', 'executable', 'params', 'parameters', 'remaps', 'required', 'enabled_by',
-               'process')
+               'process', 'nice')
 _TOP_KEYS = ('schema_version', 'graph', 'shutdown', 'options', 'nodes')
 _TYPE_WORDS = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
 _POLL = 0.1  # s, longest wait of the event loop (child exits are polled)
@@ -97,6 +97,7 @@ class NodeEntry:
     enabled_by: str | None
     index: int
     process: str | None = None
+    nice: int = 0
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,7 @@ class NodeLaunch:
     remaps: tuple[tuple[str, str], ...]
     required: bool
     process: str | None = None
+    nice: int = 0
 
     def ros_arguments(self, node_rename: bool = True) -> list[str]:
         """Return the ``--ros-args`` part (without the flag itself).
@@ -192,6 +194,11 @@ class ProcessLaunch:
     def required(self) -> bool:
         """A process is required when one of its nodes is: they live and die together."""
         return any(node.required for node in self.nodes)
+
+    @property
+    def nice(self) -> int:
+        """The process's niceness: its most important (least nice) node's."""
+        return min(node.nice for node in self.nodes)
 
     def ros_arguments(self) -> list[str]:
         """Return the ``--ros-args`` part: every member's arguments, node-qualified.
@@ -358,9 +365,13 @@ def _entry(raw: Any, i: int, source: str) -> NodeEntry:
         if raw['executable'] not in HOSTABLE:
             raise GraphError(source, f'{where}.process', f'{raw["executable"]} cannot share a '
                              f'process (the container hosts {", ".join(HOSTABLE)})')
+    nice = raw.get('nice', 0)
+    if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+        raise GraphError(source, f'{where}.nice', f'expected an integer 0..19 (added to the '
+                         f'launcher\'s niceness), got {nice!r}')
     return NodeEntry(raw['name'], raw['executable'], tuple(params),
                      tuple((str(k), v) for k, v in parameters.items()),
-                     tuple(remaps.items()), raw['required'], enabled_by, i, process)
+                     tuple(remaps.items()), raw['required'], enabled_by, i, process, nice)
 
 
 def _check_value(value: Any, source: str, key: str) -> None:
@@ -585,7 +596,7 @@ def plan(graph: Graph, options: LaunchOptions | None = None) -> tuple[NodeLaunch
             overrides[key] = coerce(value, current, source, where, raw)
         out.append(NodeLaunch(entry.name, entry.executable, files, tuple(overrides.items()),
                               entry.remaps + tuple(remaps[entry.name]), entry.required,
-                              entry.process))
+                              entry.process, entry.nice))
     return tuple(out)
 
 
@@ -659,7 +670,8 @@ def launch_nodes(graph: str | os.PathLike, values: Mapping[str, str]) -> list[di
     `values` are the ``ros2 launch`` argument strings. Each dict has ``package``,
     ``executable``, ``name`` for a single node (``exec_name`` for a container, whose nodes keep
     their own names), ``arguments`` for a container (its ``--node`` list), ``ros_arguments``
-    (the launcher's own, without the node rename that ``name`` does), ``output``,
+    (the launcher's own, without the node rename that ``name`` does), ``prefix`` (``nice -n N``)
+    for a process with a niceness, ``output``,
     ``sigterm_timeout``/``sigkill_timeout`` (launch's names for the SIGINT and SIGTERM waits),
     ``additional_env`` when a domain id is given, and ``required`` (not a Node argument: the
     launch file turns it into an ``on_exit`` shutdown).
@@ -674,6 +686,8 @@ def launch_nodes(graph: str | os.PathLike, values: Mapping[str, str]) -> list[di
                           ros_arguments=launch.ros_arguments())
         else:
             kwargs.update(name=launch.name, ros_arguments=launch.ros_arguments(node_rename=False))
+        if launch.nice:
+            kwargs['prefix'] = f'nice -n {launch.nice}'
         kwargs.update({
             'output': 'screen', 'sigterm_timeout': str(g.shutdown.sigint_timeout),
             'sigkill_timeout': str(g.shutdown.sigterm_timeout), 'required': launch.required})
@@ -748,22 +762,27 @@ def describe_exit(code: int) -> str:
     return f'exit code {code}'
 
 
-def _parent_death_signal() -> Callable[[], None] | None:
-    """Return a preexec function asking Linux to SIGTERM the child when the launcher dies."""
-    if not sys.platform.startswith('linux'):
-        return None
-    import ctypes
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
+def _preexec(nice: int = 0) -> Callable[[], None] | None:
+    """Return the child's preexec function: its niceness, and on Linux a SIGTERM on our death."""
+    prctl = None
+    if sys.platform.startswith('linux'):
+        import ctypes
+        try:
+            prctl = ctypes.CDLL(None, use_errno=True).prctl
+        except (OSError, AttributeError):
+            prctl = None
+    if prctl is None and not nice:
         return None
     parent = os.getpid()
     pr_set_pdeathsig = 1  # <linux/prctl.h>
 
     def preexec() -> None:
-        prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
-        if os.getppid() != parent:  # the launcher died before prctl took effect
-            os._exit(1)
+        if nice:
+            os.nice(nice)
+        if prctl is not None:
+            prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+            if os.getppid() != parent:  # the launcher died before prctl took effect
+                os._exit(1)
 
     return preexec
 
@@ -908,13 +927,12 @@ class Launcher:
 
     # -------------------------------------------------------------------- children
     def _start_all(self) -> bool:
-        preexec = _parent_death_signal()
         for launch in self.launches:
             cmd = launch.command(self.executables[launch.name])
             try:
                 proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, env=self.env, process_group=0,
-                                        preexec_fn=preexec, close_fds=True)
+                                        preexec_fn=_preexec(launch.nice), close_fds=True)
             except OSError as exc:
                 self.log(f'cannot start {launch.name} ({cmd[0]}): {exc}')
                 return False
@@ -927,7 +945,8 @@ class Launcher:
                 self._selector.register(fd, selectors.EVENT_READ, child)
             self.children.append(child)
             what = launch.name if isinstance(launch, NodeLaunch) else launch.describe()
-            self.log(f'started {what} (pid {proc.pid}): {shlex.join(cmd)}')
+            nice = f', nice {launch.nice}' if launch.nice else ''
+            self.log(f'started {what} (pid {proc.pid}{nice}): {shlex.join(cmd)}')
         return True
 
     def _pump(self, timeout: float) -> None:
@@ -1085,7 +1104,8 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         prefix = f'ROS_DOMAIN_ID={args.domain_id} ' if args.domain_id is not None else ''
         for launch in launches:
-            sys.stdout.write(prefix + shlex.join(launch.command(
+            nice = f'nice -n {launch.nice} ' if launch.nice else ''
+            sys.stdout.write(prefix + nice + shlex.join(launch.command(
                 executables[launch.name] or launch.executable)) + '\n')
     for launch in missing:
         sys.stderr.write(

@@ -19,6 +19,7 @@ nodes:
     parameters: {use_sim_time: false}
     enabled_by: record
     required: false           # a failed bag must not end a flight; its failure is reported
+    nice: 10                  # yields the CPU to the flight; drops are counted and reported
   - name: hardware_bridge_node
     executable: hardware_bridge_node
     params: [hardware.yaml]

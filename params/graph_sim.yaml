@@ -8,6 +8,8 @@
 #   remaps      topic remappings from: to (-r from:=to)
 #   required    when this node exits, the launcher stops the graph and exits non-zero
 #   enabled_by  the node starts only with this launcher flag (record: --record)
+#   nice        niceness added to the process (0-19, default 0): the recorder yields the CPU to
+#               the flight when both cores are busy (a real-time flight must not wait for its log)
 #   process     nodes naming the same process run in one node_container process, on one
 #               executor (flapping_flight/nodes/container.py); `launch --separate` ignores it.
 #               The flight stack shares one: its 500 Hz messages never leave the process, which
@@ -34,6 +36,7 @@ nodes:
     parameters: {use_sim_time: true}
     enabled_by: record
     required: false           # a failed bag must not end a flight; its failure is reported
+    nice: 10                  # yields the CPU to the flight; drops are counted and reported
   - name: sim_node
     executable: sim_node
     params: [vehicle.yaml, sim.yaml]

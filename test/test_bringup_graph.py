@@ -40,6 +40,11 @@ def test_sim_graph_is_the_architecture_graph_on_sim_time() -> None:
     assert launches['sim_node'].params_files == (_params('vehicle.yaml'), _params('sim.yaml'))
     for name in STACK:
         assert launches[name].params_files == (_params('stack.yaml'),)
+    # The flight stack shares one process; the recorder yields the CPU to the flight.
+    assert {n.name for n in graph.nodes if n.process == 'flight_stack'} == {*STACK,
+                                                                          'policy_node'}
+    assert graph.entry('recorder_node').nice > 0
+    assert all(n.nice == 0 for n in graph.nodes if n.name != 'recorder_node')
     # Every executable of the graph is a console script of setup.py (or a node still to land).
     scripts = (ROOT / 'setup.py').read_text()
     for node in graph.nodes:
@@ -120,6 +125,47 @@ def test_set_keeps_text_for_string_parameters_and_types_the_rest() -> None:
     assert all(isinstance(v, float) for v in values['sim.command.lower'])
 
 
+# --------------------------------------------------------------------------- processes
+def test_the_flight_stack_runs_in_one_container_process() -> None:
+    launches = plan(load_graph('sim'), LaunchOptions(
+        remaps=('controller_node:setpoint:=/goal',), sets=('policy_node.use_sim_time=true',)))
+    procs = bringup.processes(launches)
+    assert [p.name for p in procs] == ['sim_node', 'flight_stack']
+    stack = procs[1]
+    assert isinstance(stack, bringup.ProcessLaunch) and stack.required
+    assert [n.name for n in stack.nodes] == [*STACK, 'policy_node']
+    cmd = stack.command('/bin/node_container')
+    assert cmd[:10] == ['/bin/node_container', '--node', 'marg_fusion_node', '--node',
+                        'position_fusion_node', '--node', 'controller_node', '--node',
+                        'policy_node', '--ros-args']
+    args = cmd[10:]
+    # Each parameter file once; every override and remap qualified by its node.
+    assert args[:4] == ['--params-file', _params('stack.yaml'), '--params-file',
+                        _params('policy.yaml')]
+    assert args.count('-r') == 1 and args[args.index('-r') + 1] == 'controller_node:setpoint:=/goal'
+    assert 'policy_node:use_sim_time:=true' in args and '__node' not in ' '.join(args)
+    # --separate, or a group of one (--only), runs the nodes' own executables.
+    assert bringup.processes(launches, separate=True) == launches
+    alone = bringup.processes(plan(load_graph('sim'), LaunchOptions(
+        only=('sim_node', 'controller_node'))))
+    assert [type(p) for p in alone] == [NodeLaunch, NodeLaunch]
+    # A container's output lines carry the prefix of the node whose logger wrote them.
+    assert stack.prefix('[INFO] [1797.5] [policy_node]: policy ready') == 'policy_node'
+    assert stack.prefix('Traceback (most recent call last):') == 'flight_stack'
+
+
+def test_a_renamed_node_in_a_container_is_renamed_by_its_own_rule() -> None:
+    a = NodeLaunch('fast_controller', 'controller_node', ('/p/stack.yaml',), (), (), True,
+                   'stack')
+    b = NodeLaunch('marg_fusion_node', 'marg_fusion_node', ('/p/stack.yaml',), (), (), True,
+                   'stack')
+    (proc,) = bringup.processes([a, b])
+    assert proc.container_arguments() == ['--node', 'fast_controller=controller_node', '--node',
+                                          'marg_fusion_node']
+    assert proc.ros_arguments() == ['--params-file', '/p/stack.yaml', '-r',
+                                    'controller_node:__node:=fast_controller']
+
+
 # ------------------------------------------------------------ errors name file and key
 BASE = {
     'schema_version': 1, 'graph': 'test',
@@ -169,6 +215,14 @@ def _edit(change) -> dict:
      'unknown option'),
     (lambda d: d.update(options={'seed': {'plant': 'node.seed'}}), 'options.seed.plant',
      'no node of that name'),
+    (lambda d: d['nodes'][1].update(process='logs'), 'nodes[1].process',
+     'recorder_node cannot share a process'),
+    (lambda d: d['nodes'][0].update(process='sim node'), 'nodes[0].process',
+     'letters, digits and underscores'),
+    (lambda d: d['nodes'][0].update(process='recorder_node'), 'nodes[0].process',
+     'also a node name'),
+    (lambda d: d['nodes'][1].update(nice=20), 'nodes[1].nice', 'integer 0..19'),
+    (lambda d: d['nodes'][1].update(nice=True), 'nodes[1].nice', 'integer 0..19'),
 ])
 def test_description_errors_name_the_file_and_key(tmp_path: Path, change, key,
                                                   problem) -> None:

@@ -45,6 +45,24 @@ def test_output_is_prefixed_and_forwarded_per_stream(dummies) -> None:
         assert line.startswith(('[alpha] ', '[beta] ')), line
 
 
+def test_nice_lowers_the_priority_of_that_node_only(dummies) -> None:
+    import os
+    tmp, env = dummies
+    graph = write_graph(tmp, [{'name': 'flight'}, {'name': 'logger', 'nice': 7}])
+    proc = start_launcher(graph, env)
+    pids = {}
+    try:
+        pids = wait_for_pids(tmp / 'logs', ['flight', 'logger'])
+        code, out, err, _ = stop(proc, signal.SIGINT)
+    finally:
+        kill_all(proc, pids)
+    assert code == 0, err
+    base = os.nice(0)
+    assert f'[flight] flight niceness {base}' in out.splitlines()
+    assert f'[logger] logger niceness {min(base + 7, 19)}' in out.splitlines()
+    assert re.search(r'started logger \(pid \d+, nice 7\)', err), err
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_every_child_with_sigint_and_exits_zero(dummies, sig) -> None:
     tmp, env = dummies

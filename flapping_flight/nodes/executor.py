@@ -9,13 +9,17 @@ capped the lockstep graph below real time: marg_fusion_node alone receives five 
 and never returns from ``spin()`` on SIGINT/SIGTERM.
 
 What it does: one wait set of the nodes' subscriptions, timers, services, clients and guard
-conditions, rebuilt only when an entity is added or removed. A ready subscription is taken and
-its callback called directly, every ready one per wake-up. Anything else that is ready
-(a timer, a service request, a client's response, a guard condition, a pending task) is handed
-to the SingleThreadedExecutor's own machinery, unchanged. QoS-event waitables (incompatible
-QoS warnings) are not waited on; they are served by that machinery on every hand-over and at
-least every ``WAITABLE_PERIOD`` seconds. Coroutine subscription callbacks go the same way.
-Single-threaded like its base: one callback at a time, in the spinning thread.
+conditions, rebuilt only when an entity is added or removed. Every ready timer, subscription,
+client response and service request is taken and its callback called directly, in that order
+(rclpy's), every ready one per wake-up. What is left (a node's guard condition, a pending task
+such as a future's done-callback) is handed to the SingleThreadedExecutor's own machinery,
+unchanged: one such hand-over rebuilds the full wait set, 1-2 ms in the four-node flight stack,
+so a service call costs no hand-over (measured: the few hand-overs of one escape trigger used
+to starve the 500 Hz stream for 10 ms in real time). QoS-event waitables (incompatible QoS
+warnings) are not waited on; they are served by that machinery on every hand-over and at least
+every ``WAITABLE_PERIOD`` seconds. A node with a coroutine callback makes the executor run
+everything the base's way. Single-threaded like its base: one callback at a time, in the
+spinning thread.
 """
 
 from __future__ import annotations
@@ -38,33 +42,27 @@ WAITABLE_PERIOD = 0.25  # s wall: QoS-event waitables are served at least this o
 
 
 class _WaitPlan:
-    """The entities of one wait, and how to dispatch a ready subscription."""
+    """The entities of one wait, the refill calls, and how to dispatch what is ready."""
 
-    __slots__ = ('key', 'subs', 'timers', 'services', 'clients', 'guards', 'by_pointer',
-                 'slow_subs', 'node_guards', 'waitables', 'wait_set', 'adds')
+    __slots__ = ('key', 'subs', 'timers', 'services', 'clients', 'guards', 'node_guards',
+                 'slow', 'waitables', 'wait_set', 'adds', 'by_pointer')
 
     def __init__(self, key: tuple, nodes: list, executor_guards: list, context: Any) -> None:
         self.key = key
-        self.subs = []
-        self.slow_subs = []
-        self.timers = []
-        self.services = []
-        self.clients = []
+        self.subs, self.timers, self.services, self.clients = [], [], [], []
         self.node_guards = []
+        self.slow = False       # a coroutine callback: the base executor runs everything
         self.waitables = False
         for node in nodes:
-            for sub in node.subscriptions:
-                if inspect.iscoroutinefunction(sub.callback):
-                    self.slow_subs.append(sub)
-                else:
-                    self.subs.append(sub)
+            self.subs.extend(node.subscriptions)
             self.timers.extend(node.timers)
             self.services.extend(node.services)
             self.clients.extend(node.clients)
             self.node_guards.extend(node.guards)
             self.waitables = self.waitables or any(True for _ in node.waitables)
+        self.slow = any(inspect.iscoroutinefunction(e.callback)
+                        for e in self.subs + self.timers + self.services)
         self.guards = self.node_guards + executor_guards
-        self.by_pointer = {sub.handle.pointer: sub for sub in self.subs}
         # One wait set for the plan's life, refilled before each wait (rcl_wait empties the
         # slots of what was not ready): the calls that refill it, bound once.
         self.wait_set = _rclpy.WaitSet(len(self.subs), len(self.guards), len(self.timers),
@@ -75,6 +73,9 @@ class _WaitPlan:
                      + [(ws.add_service, e.handle) for e in self.services]
                      + [(ws.add_client, e.handle) for e in self.clients]
                      + [(ws.add_guard_condition, e.handle) for e in self.guards])
+        self.by_pointer = {kind: {e.handle.pointer: e for e in entities} for kind, entities in (
+            ('subscription', self.subs), ('timer', self.timers), ('service', self.services),
+            ('client', self.clients))}
 
 
 def _plan_key(nodes: list) -> tuple:
@@ -104,57 +105,53 @@ class TickExecutor(SingleThreadedExecutor):
             self.spin_once()
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        """Wait for work once; run every ready subscription callback, hand the rest over."""
+        """Wait for work once; run every ready callback (the base runs tasks and guards)."""
         nodes = self.get_nodes()
         key = _plan_key(nodes)
         plan = self._plan
         if plan is None or plan.key != key:
             plan = self._plan = _WaitPlan(key, nodes, [self._guard, self._sigint_gc],
                                           self._context)
-        if plan.slow_subs or self._pending_tasks():
+        if plan.slow:
             super().spin_once(timeout_sec)
             return
-        if plan.waitables and time.monotonic() - self._last_slow > WAITABLE_PERIOD:
+        if self._pending_tasks() or (plan.waitables
+                                     and time.monotonic() - self._last_slow > WAITABLE_PERIOD):
             self._hand_over()
         try:
-            ready = self._wait(plan, timeout_sec_to_nsec(timeout_sec))
+            self._wait_and_run(plan, timeout_sec_to_nsec(timeout_sec))
         except InvalidHandle:
             self._plan = None  # an entity went away under us: rebuild next time
-            return
-        if ready is None:
-            return
-        subs_ready, other_ready = ready
-        by_pointer = plan.by_pointer
-        for pointer in subs_ready:
-            sub = by_pointer.get(pointer)
-            if sub is not None:
-                self._take_and_call(sub)
-        if other_ready:
-            self._hand_over()
 
-    def _wait(self, plan: _WaitPlan, timeout_nsec: int) -> tuple[list, bool] | None:
-        """Wait once on the plan's entities; return (ready subscriptions, other work ready)."""
+    def _wait_and_run(self, plan: _WaitPlan, timeout_nsec: int) -> None:
+        """Wait once on the plan's entities; run what is ready, in rclpy's order per kind."""
         wait_set = plan.wait_set
         wait_set.clear_entities()
         for add, handle in plan.adds:
             add(handle)
         wait_set.wait(timeout_nsec)
         if self._is_shutdown or not self._context.ok():
-            return None
+            return
         guards_ready = wait_set.get_ready_entities('guard_condition')
         node_guard = False
         for gc in plan.node_guards:
             if gc.handle.pointer in guards_ready:
                 gc._executor_triggered = True  # the base executor runs its callback
                 node_guard = True
+        ready = {kind: wait_set.get_ready_entities(kind)
+                 for kind in ('timer', 'subscription', 'client', 'service')}
+        for pointer in ready['timer']:
+            self._call_timer(plan.by_pointer['timer'].get(pointer))
+        for pointer in ready['subscription']:
+            self._take_and_call(plan.by_pointer['subscription'].get(pointer))
+        for pointer in ready['client']:
+            self._take_response(plan.by_pointer['client'].get(pointer))
+        for pointer in ready['service']:
+            self._serve(plan.by_pointer['service'].get(pointer))
         # The executor's own guard only wakes the wait (a node added, a task done, shutdown;
-        # the base triggers it after every callback it runs): work for the base only when a
-        # task is pending.
-        other = bool(node_guard or wait_set.get_ready_entities('timer')
-                     or wait_set.get_ready_entities('service')
-                     or wait_set.get_ready_entities('client')
-                     or (guards_ready and self._pending_tasks()))
-        return wait_set.get_ready_entities('subscription'), other
+        # a future's done-callback becomes a task): work for the base only when a task waits.
+        if node_guard or (guards_ready and self._pending_tasks()):
+            self._hand_over()
 
     def _pending_tasks(self) -> bool:
         """Return whether a task (a coroutine callback, a future's continuation) is not done."""
@@ -164,19 +161,51 @@ class TickExecutor(SingleThreadedExecutor):
             self._tasks = [t for t in self._tasks if not t[0].done()]
             return bool(self._tasks)
 
-    def _take_and_call(self, sub: Subscription) -> None:
-        try:
-            with sub.handle:
-                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
-        except InvalidHandle:
-            self._plan = None
+    def _take_and_call(self, sub: Subscription | None) -> None:
+        if sub is None:
             return
+        with sub.handle:
+            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
         if msg_info is None:
             return
         if sub._callback_type is Subscription.CallbackType.MessageOnly:
             sub.callback(msg_info[0])
         else:
             sub.callback(*msg_info)
+
+    @staticmethod
+    def _call_timer(tmr: Any) -> None:
+        if tmr is None:
+            return
+        with tmr.handle:
+            if not tmr.handle.is_timer_ready():  # rcl reports cancelled timers ready
+                return
+            tmr.handle.call_timer()
+        tmr.callback()
+
+    def _take_response(self, client: Any) -> None:
+        if client is None:
+            return
+        with client.handle:
+            header, response = client.handle.take_response(client.srv_type.Response)
+        if header is None:
+            return
+        try:
+            future = client.get_pending_request(header.request_id.sequence_number)
+        except KeyError:
+            return  # the request was cancelled
+        future._set_executor(self)
+        future.set_result(response)  # its done-callbacks become tasks (the base runs them)
+
+    @staticmethod
+    def _serve(srv: Any) -> None:
+        if srv is None:
+            return
+        with srv.handle:
+            request, header = srv.handle.service_take_request(srv.srv_type.Request)
+        if header is None:
+            return
+        srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
 
     def _hand_over(self) -> None:
         """Let SingleThreadedExecutor run one round of everything ready (never blocks)."""

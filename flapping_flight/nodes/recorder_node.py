@@ -227,8 +227,7 @@ def main(args: list[str] | None = None) -> int:
     from rclpy.task import Future
 
     # Our own signal handlers: the bag must be closed (and the final status published) while
-    # the context is still valid, and EventsExecutor.spin() does not return on rclpy's own
-    # SIGINT/SIGTERM handling in rclpy 7.1.6, so we spin in bounded slices.
+    # the context is still valid, so we spin in bounded slices until one has come.
     rclpy.init(args=sys.argv if args is None else args,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = Future()
@@ -247,7 +246,7 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         try:
             while rclpy.ok() and not stop.done():
-                executor.spin_until_future_complete(stop, timeout_sec=0.25)
+                executor.spin_once(timeout_sec=0.25)  # bounded: the signal is seen within it
         finally:
             executor.shutdown()
     except ParameterFileError as exc:

@@ -84,6 +84,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         for factory in factories:
             nodes.append(factory())
         share_clock(nodes)
+        freeze_startup_objects()
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
@@ -110,6 +111,19 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def freeze_startup_objects() -> None:
+    """Move everything built so far out of the garbage collector's reach (``gc.freeze``).
+
+    A node process holds about 230,000 objects once rclpy, numpy, MuJoCo and torch are loaded;
+    a full collection of them takes 75 ms on these machines (measured), which in real time is
+    37 control ticks without commands. What the nodes built at startup lives as long as the
+    process, so it is frozen: later full collections scan only what came after (0.01 ms).
+    """
+    import gc
+    gc.collect()
+    gc.freeze()
 
 
 def share_clock(nodes: Sequence[Any]) -> int:
