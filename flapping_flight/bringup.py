@@ -367,8 +367,8 @@ def _entry(raw: Any, i: int, source: str) -> NodeEntry:
                              f'process (the container hosts {", ".join(HOSTABLE)})')
     nice = raw.get('nice', 0)
     if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
-        raise GraphError(source, f'{where}.nice', f'expected an integer 0..19 (added to the '
-                         f'launcher\'s niceness), got {nice!r}')
+        raise GraphError(source, f'{where}.nice', 'expected an integer 0..19 (added to the '
+                         f"launcher's niceness), got {nice!r}")
     return NodeEntry(raw['name'], raw['executable'], tuple(params),
                      tuple((str(k), v) for k, v in parameters.items()),
                      tuple(remaps.items()), raw['required'], enabled_by, i, process, nice)

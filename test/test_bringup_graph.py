@@ -41,8 +41,8 @@ def test_sim_graph_is_the_architecture_graph_on_sim_time() -> None:
     for name in STACK:
         assert launches[name].params_files == (_params('stack.yaml'),)
     # The flight stack shares one process; the recorder yields the CPU to the flight.
-    assert {n.name for n in graph.nodes if n.process == 'flight_stack'} == {*STACK,
-                                                                          'policy_node'}
+    stack = {n.name for n in graph.nodes if n.process == 'flight_stack'}
+    assert stack == {*STACK, 'policy_node'}
     assert graph.entry('recorder_node').nice > 0
     assert all(n.nice == 0 for n in graph.nodes if n.name != 'recorder_node')
     # Every executable of the graph is a console script of setup.py (or a node still to land).
@@ -142,7 +142,8 @@ def test_the_flight_stack_runs_in_one_container_process() -> None:
     # Each parameter file once; every override and remap qualified by its node.
     assert args[:4] == ['--params-file', _params('stack.yaml'), '--params-file',
                         _params('policy.yaml')]
-    assert args.count('-r') == 1 and args[args.index('-r') + 1] == 'controller_node:setpoint:=/goal'
+    assert args.count('-r') == 1
+    assert args[args.index('-r') + 1] == 'controller_node:setpoint:=/goal'
     assert 'policy_node:use_sim_time:=true' in args and '__node' not in ' '.join(args)
     # --separate, or a group of one (--only), runs the nodes' own executables.
     assert bringup.processes(launches, separate=True) == launches
