@@ -66,7 +66,7 @@ _NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*$')
 _LOG_LINE = re.compile(r'(?:\x1b\[[0-9;]*m)?\[[A-Z]+\] \[[0-9.]+\] \[([A-Za-z0-9_.]+)\]')
 _ENTRY_KEYS = ('name', 'executable', 'params', 'parameters', 'remaps', 'required', 'enabled_by',
                'process', 'nice')
-_TOP_KEYS = ('schema_version', 'graph', 'shutdown', 'options', 'nodes')
+_TOP_KEYS = ('schema_version', 'graph', 'shutdown', 'options', 'recording', 'nodes')
 _TYPE_WORDS = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
 _POLL = 0.1  # s, longest wait of the event loop (child exits are polled)
 _DRAIN = 1.0  # s, longest wait for a dead child's last output
@@ -109,6 +109,8 @@ class Graph:
     shutdown: ShutdownConfig
     options: dict[str, tuple[tuple[str, str], ...]]
     nodes: tuple[NodeEntry, ...]
+    #: Overrides applied when the recorder runs: node -> ((parameter, value), ...).
+    recording: dict[str, tuple[tuple[str, Any], ...]] = field(default_factory=dict)
 
     def entry(self, name: str) -> NodeEntry:
         """Return the entry of node `name` (KeyError when there is none)."""
@@ -310,7 +312,8 @@ def load_graph(graph: str | os.PathLike) -> Graph:
             raise GraphError(source, f'nodes[{entry.index}].process',
                              f'process name {entry.process!r} is also a node name')
     options = _options(doc.get('options') or {}, entries, source)
-    return Graph(name, source, shutdown, options, tuple(entries))
+    recording = _recording(doc.get('recording') or {}, entries, source)
+    return Graph(name, source, shutdown, options, tuple(entries), recording)
 
 
 def _check_keys(mapping: Mapping, allowed: Iterable[str], required: Iterable[str], source: str,
@@ -394,6 +397,25 @@ def _kind(value: Any) -> type:
         value)
 
 
+def _recording(raw: Any, entries: list[NodeEntry], source: str) -> dict:
+    if not isinstance(raw, dict):
+        raise GraphError(source, 'recording', f'expected a mapping of node names to parameter '
+                         f'overrides, got {raw!r}')
+    names = {e.name for e in entries}
+    out = {}
+    for node, values in raw.items():
+        if node not in names:
+            raise GraphError(source, f'recording.{node}',
+                             f'no node of that name in the graph ({", ".join(sorted(names))})')
+        if not isinstance(values, dict) or not values:
+            raise GraphError(source, f'recording.{node}', f'expected a mapping of parameter '
+                             f'names to values, got {values!r}')
+        for key, value in values.items():
+            _check_value(value, source, f'recording.{node}.{key}')
+        out[node] = tuple((str(k), v) for k, v in values.items())
+    return out
+
+
 def _options(raw: Any, entries: list[NodeEntry], source: str) -> dict:
     if not isinstance(raw, dict):
         raise GraphError(source, 'options', f'expected a mapping, got {raw!r}')
@@ -457,7 +479,7 @@ def parse_remap(text: str) -> tuple[str, str, str]:
     node, colon, old = left.partition(':')
     if not sep or not colon or not node or not old or not new:
         raise GraphError('--remap', text, 'expected NODE:FROM:=TO (for example '
-                         'position_fusion_node:/vrpn/bird/pose:=mocap/pose)')
+                         'position_fusion_node:mocap/pose:=/vrpn/bird/pose)')
     return node, old, new
 
 
@@ -571,6 +593,11 @@ def plan(graph: Graph, options: LaunchOptions | None = None) -> tuple[NodeLaunch
         for node, key in graph.options[option]:
             if node in launched:
                 extra[node].append((key, value, graph.source, f'options.{option}.{node}', None))
+    if record:
+        for node, values in graph.recording.items():
+            if node in launched:
+                extra[node] += [(key, value, graph.source, f'recording.{node}.{key}', None)
+                                for key, value in values]
     for text in options.sets:
         node, key, value, raw = parse_set(text)
         if node not in launched:

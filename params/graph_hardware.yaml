@@ -3,7 +3,7 @@
 # `flapping-flight launch hardware` (flapping_flight/bringup.py) and launch/hardware.launch.py.
 # Keys: see graph_sim.yaml. Wall time everywhere (no /clock). Motion capture comes from an
 # external mocap driver's PoseStamped topic: remap it onto mocap/pose at launch, for example
-# `--remap position_fusion_node:/vrpn_mocap/bird/pose:=mocap/pose`.
+# `--remap position_fusion_node:mocap/pose:=/vrpn_mocap/bird/pose` (the node's topic := the driver's).
 schema_version: 1
 graph: hardware
 shutdown:

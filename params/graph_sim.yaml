@@ -28,6 +28,12 @@ options:
     sim_node: node.seed
   bag:
     recorder_node: recorder.output
+# Node parameters set while the recorder runs (--record, --bag). A lockstep graph outruns the
+# wall clock (2-3x here) and a bag must not lose what it was started for: recorded, the plant
+# paces itself to real time, where the recorder keeps up with margin (bench/bags.py: 7x).
+recording:
+  sim_node:
+    node.lockstep_max_rtf: 1.0
 nodes:
   # First, so that it is subscribed before the plant starts (sim_node waits for the controller).
   - name: recorder_node

@@ -41,6 +41,7 @@ HOVER_S = 10.0
 HOVER_TOL = 0.05             # m, on the mocap altitude during the hover
 START_TIMEOUT = 60.0         # s, graph up, aligned and accepting takeoff
 CLIMB_TIMEOUT = 15.0         # s, takeoff to HOVER
+TRIGGER_TIMEOUT = 10.0       # s, escape/trigger asked again until the hover is judged stable
 RT_PRIORITY = 10             # SCHED_FIFO priority of the emulator, when permitted
 SEQ = load_stack_config().controller.reference.sequencer
 #: A supervisor mode change, as controller_node logs it (through the launcher's prefix).
@@ -289,8 +290,9 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
             cfg = load_escape_config()
             with monitor.lock:
                 x0, y0 = monitor.xy[-1]
-            ok, message = monitor.call(ESCAPE_TRIGGER.name)
-            assert ok, message
+            # As a user (and the demo) does: ask again while the policy judges the hover not
+            # yet stable (its 0.5 s window of tolerances).
+            monitor.retry(ESCAPE_TRIGGER.name, TRIGGER_TIMEOUT)
             t0 = time.time()
             time.sleep(cfg.settle_window)
             with monitor.lock:

@@ -60,9 +60,9 @@ START_TIMEOUT = 60.0      # s wall: graph up (MuJoCo, numba) and takeoff accepte
 FLIGHT_TIMEOUT = 60.0     # s wall for the climb and the hover (lockstep: ~0.3-0.7x real time)
 STOP_TIMEOUT = 20.0       # s wall from SIGINT to exit (the launcher's own stop takes <= 8 s)
 NODE_TIMEOUT = 30.0       # s wall for a replay node to come up and be subscribed
-PLAY_TIMEOUT = 60.0       # s wall for one playback (4 s of flight at 0.14x: 29 s)
+PLAY_MARGIN = 30.0        # s wall a playback may take beyond its own duration (start delay...)
 # Sim time per wall second of each replay attempt (the player's rate is this divided by the
-# flight's own pace: its bag is timed in wall seconds). The lockstep flight runs at 0.4-0.5x real
+# flight's own pace: its bag is timed in wall seconds). The lockstep flight runs at 1-3x real
 # time, with back pressure; a replay has none. Measured at load 2-3: at 0.35x three replays in
 # five lost samples, at 0.175x none of five did.
 SIM_PACES = (0.2, 0.14)
@@ -234,8 +234,11 @@ def _player_params(path: Path) -> Path:
     return path
 
 
-def _replay(bag: Path, out: Path, rate: float, log_dir: Path) -> None:
-    """Play the raw topics of `bag` into new fusion nodes; record their outputs to `out`."""
+def _replay(bag: Path, out: Path, rate: float, log_dir: Path, duration: float) -> None:
+    """Play the raw topics of `bag` into new fusion nodes; record their outputs to `out`.
+
+    `duration`: the wall seconds the bag's raw topics span (the playback takes that / rate).
+    """
     sim_time = ['-p', 'use_sim_time:=true']
     stack = ['--params-file', str(ROOT / 'params' / 'stack.yaml')]
     procs: list[_Proc] = []
@@ -269,10 +272,11 @@ def _replay(bag: Path, out: Path, rate: float, log_dir: Path) -> None:
             'play', str(bag), '--rate', f'{rate:.4f}', '--topics', *RAW_TOPICS, '--no-clock',
             '--params', str(_player_params(log_dir / 'player.yaml'))], log_dir)
         procs.append(player)
+        timeout = START_DELAY + duration / rate + PLAY_MARGIN
         try:
-            player.proc.wait(timeout=PLAY_TIMEOUT)
+            player.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f'playback not done in {PLAY_TIMEOUT} s\n{player.tail()}'
+            raise AssertionError(f'playback not done in {timeout:.0f} s\n{player.tail()}'
                                  ) from None
         assert player.proc.returncode == 0, player.tail()
         time.sleep(0.5)   # the last ticks reach the recorder
@@ -461,14 +465,14 @@ def _replays(flight: dict, tmp: Path, strict: bool) -> tuple[list, _Outcome | No
     `strict`: a disagreement without evidence of a lost sample fails at once.
     """
     imu = flight['arrays']['/imu/data_raw']
-    flight_pace = ((imu.header_stamp_ns[-1] - imu.header_stamp_ns[0])
-                   / (imu.log_time_ns[-1] - imu.log_time_ns[0]))
+    duration = (imu.log_time_ns[-1] - imu.log_time_ns[0]) * 1e-9
+    flight_pace = (imu.header_stamp_ns[-1] - imu.header_stamp_ns[0]) * 1e-9 / duration
     attempts = []
     for n, pace in enumerate(SIM_PACES):
         rate = pace / flight_pace
         log_dir = tmp / f'attempt{n}'
         log_dir.mkdir(parents=True)
-        _replay(flight['bag'], log_dir / 'replayed.mcap', rate, log_dir)
+        _replay(flight['bag'], log_dir / 'replayed.mcap', rate, log_dir, duration)
         outcome = _compare(flight['arrays'], log_dir / 'replayed.mcap')
         attempts.append((rate, outcome))
         print(f'replay {n} at rate {rate:.2f} (flight at {flight_pace:.2f}x real time): '

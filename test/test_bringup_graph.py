@@ -74,19 +74,24 @@ def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> No
     launches = {launch.name: launch for launch in plan(load_graph('sim'), LaunchOptions(
         bag=str(bag), mode='realtime', seed=7, sets=('controller_node.use_sim_time=true',
                                                      'sim_node.sim.gravity=9'),
-        remaps=('position_fusion_node:/vrpn/bird/pose:=mocap/pose',)))}
+        remaps=('position_fusion_node:mocap/pose:=/vrpn/bird/pose',)))}
     # --bag implies --record and is passed as an absolute path.
     assert dict(launches['recorder_node'].parameters)['recorder.output'] == str(bag)
     sim = dict(launches['sim_node'].parameters)
     assert sim['node.mode'] == 'realtime' and sim['node.seed'] == 7
     # An integer given for a float parameter is passed as a float (rcl would type it int).
     assert sim['sim.gravity'] == 9.0 and isinstance(sim['sim.gravity'], float)
-    assert launches['position_fusion_node'].remaps == (('/vrpn/bird/pose', 'mocap/pose'),)
+    assert launches['position_fusion_node'].remaps == (('mocap/pose', '/vrpn/bird/pose'),)
     assert launches['sim_node'].ros_arguments() == [
         '-r', '__node:=sim_node', '--params-file', _params('vehicle.yaml'),
         '--params-file', _params('sim.yaml'), '-p', 'sim_node:use_sim_time:=false',
         '-p', "sim_node:node.mode:='realtime'", '-p', 'sim_node:node.seed:=7',
-        '-p', 'sim_node:sim.gravity:=9.0']
+        '-p', 'sim_node:node.lockstep_max_rtf:=1.0', '-p', 'sim_node:sim.gravity:=9.0']
+    # Recorded, the lockstep plant keeps to real time (the graph's `recording` overrides) ...
+    assert sim['node.lockstep_max_rtf'] == 1.0
+    # ... and only then.
+    unrecorded = {launch.name: launch for launch in plan(load_graph('sim'))}
+    assert 'node.lockstep_max_rtf' not in dict(unrecorded['sim_node'].parameters)
 
 
 def test_only_starts_a_subset_and_checks_names() -> None:
@@ -224,6 +229,10 @@ def _edit(change) -> dict:
      'also a node name'),
     (lambda d: d['nodes'][1].update(nice=20), 'nodes[1].nice', 'integer 0..19'),
     (lambda d: d['nodes'][1].update(nice=True), 'nodes[1].nice', 'integer 0..19'),
+    (lambda d: d.update(recording={'plant': {'node.seed': 1}}), 'recording.plant',
+     'no node of that name'),
+    (lambda d: d.update(recording={'sim_node': {'node.seed': {'a': 1}}}),
+     'recording.sim_node.node.seed', 'flat list'),
 ])
 def test_description_errors_name_the_file_and_key(tmp_path: Path, change, key,
                                                   problem) -> None:

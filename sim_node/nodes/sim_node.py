@@ -51,6 +51,8 @@ class SimNodeConfig:
     sensor_noise: bool = spec('', 'sensor noise and biases')
     start_delay: float = spec('s', 'wall wait after the controller appears', lo=0.0)
     command_timeout: float = spec('s', 'lockstep wait for a command (wall)', lo=0.01)
+    lockstep_max_rtf: float = spec('-', 'lockstep: at most this many sim s per wall s (0: no '
+                                   'limit)', lo=0.0)
     command_loss: str = spec('', 'plant input when commands stop',
                              choices=('hold', 'motors_off'))
     realtime_stale: float = spec('s', 'realtime: newest command older than this is lost',
@@ -115,6 +117,7 @@ class SimNode(Node):
                          'lost_ticks': 0}
         self.command_lost = False
         self._wait_since = time.monotonic()
+        self._pace_origin = (time.monotonic(), self.plant.t)
 
     def _on_reset(self, request, response):  # noqa: ARG002 - Trigger has an empty request
         with self._lock:
@@ -175,6 +178,19 @@ class SimNode(Node):
                     return
                 self._integrate(cmd)
                 self._wait_since = time.monotonic()
+                self._pace()
+
+    def _pace(self) -> None:
+        """Hold lockstep to ``node.lockstep_max_rtf`` (a recorded flight: the bag keeps up)."""
+        rtf = self._node.value.lockstep_max_rtf
+        if rtf <= 0.0:
+            return
+        now = time.monotonic()
+        due = self._pace_origin[0] + (self.plant.t - self._pace_origin[1]) / rtf
+        if due - now > 0.0:
+            time.sleep(due - now)
+        elif now - due > 0.1:   # far behind (a stall): pace from here, no catch-up burst
+            self._pace_origin = (now, self.plant.t)
 
     def _integrate(self, cmd: np.ndarray) -> None:
         try:
