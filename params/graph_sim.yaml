@@ -45,7 +45,7 @@ nodes:
     nice: 10                  # yields the CPU to the flight; drops are counted and reported
   - name: sim_node
     executable: sim_node
-    params: [vehicle.yaml, sim.yaml]
+    params: [vehicle.yaml, sim.yaml, sim_node.yaml]
     parameters: {use_sim_time: false}   # publishes /clock
     required: true
   - name: marg_fusion_node

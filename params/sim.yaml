@@ -79,7 +79,6 @@ sim_node:
       sensor_noise: true
       start_delay: 1.0            # s wall, wait after the controller is seen before the first tick
       command_timeout: 2.0        # s wall; lockstep gives up waiting for a command after this
-      lockstep_max_rtf: 0.0       # lockstep at most this many sim s per wall s (0: as fast as it goes)
       command_loss: motors_off    # what the plant gets when commands stop: hold | motors_off
       realtime_stale: 0.05        # s sim; realtime: a newest command older than this is lost
       wing_state_substeps: 10     # publish sim/wing_state every this many substeps (1 kHz)

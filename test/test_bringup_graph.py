@@ -37,7 +37,8 @@ def test_sim_graph_is_the_architecture_graph_on_sim_time() -> None:
     for name, launch in launches.items():
         assert dict(launch.parameters)['use_sim_time'] is (name != 'sim_node'), name
     assert {n for n, launch in launches.items() if launch.required} == {'sim_node', *STACK}
-    assert launches['sim_node'].params_files == (_params('vehicle.yaml'), _params('sim.yaml'))
+    assert launches['sim_node'].params_files == (_params('vehicle.yaml'), _params('sim.yaml'),
+                                                 _params('sim_node.yaml'))
     for name in STACK:
         assert launches[name].params_files == (_params('stack.yaml'),)
     # The flight stack shares one process; the recorder yields the CPU to the flight.
@@ -84,7 +85,8 @@ def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> No
     assert launches['position_fusion_node'].remaps == (('mocap/pose', '/vrpn/bird/pose'),)
     assert launches['sim_node'].ros_arguments() == [
         '-r', '__node:=sim_node', '--params-file', _params('vehicle.yaml'),
-        '--params-file', _params('sim.yaml'), '-p', 'sim_node:use_sim_time:=false',
+        '--params-file', _params('sim.yaml'), '--params-file', _params('sim_node.yaml'),
+        '-p', 'sim_node:use_sim_time:=false',
         '-p', "sim_node:node.mode:='realtime'", '-p', 'sim_node:node.seed:=7',
         '-p', 'sim_node:node.lockstep_max_rtf:=1.0', '-p', 'sim_node:sim.gravity:=9.0']
     # Recorded, the lockstep plant keeps to real time (the graph's `recording` overrides) ...

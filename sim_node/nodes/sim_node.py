@@ -53,6 +53,7 @@ class SimNodeConfig:
     command_timeout: float = spec('s', 'lockstep wait for a command (wall)', lo=0.01)
     lockstep_max_rtf: float = spec('-', 'lockstep: at most this many sim s per wall s (0: no '
                                    'limit)', lo=0.0)
+    schema_version: int = spec('-', 'layout version of sim_node.yaml', lo=1, hi=1)
     command_loss: str = spec('', 'plant input when commands stop',
                              choices=('hold', 'motors_off'))
     realtime_stale: float = spec('s', 'realtime: newest command older than this is lost',
@@ -72,6 +73,9 @@ class SimNode(Node):
         super().__init__('sim_node')
         vparams = load_params('vehicle.yaml')
         sparams = load_params('sim.yaml', node='sim_node')
+        # Pacing settings that do not change the simulation live in sim_node.yaml.
+        sparams['node'] = {**sparams['node'],
+                           **load_params('sim_node.yaml', node='sim_node')['node']}
         self._vehicle = ConfigParameters(self, 'vehicle', VehicleConfig, vparams['vehicle'])
         self._sim = ConfigParameters(self, 'sim', SimConfig, sparams['sim'])
         self._sensors = ConfigParameters(self, 'sensors', SensorConfig, sparams['sensors'])
