@@ -164,21 +164,18 @@ def _covariance_bytes(covariance: Any) -> bytes:
     return np.asarray(covariance).reshape(36).astype('<f8').tobytes()
 
 
+def _plain(*vectors: Any) -> list:
+    """Return the vectors with numpy arrays as lists (indexing a list is cheaper)."""
+    return [v.tolist() if type(v) is _ND else v for v in vectors]
+
+
 def odometry(t: float, position: Sequence[float], quat: Sequence[float],
              velocity: Sequence[float], omega: Sequence[float],
              pose_covariance: np.ndarray | None = None,
              twist_covariance: np.ndarray | None = None) -> bytes:
     """Return the nav_msgs/Odometry bytes of `convert.odometry_msg`."""
     ns = int(round(t * 1e9))
-    p, q, v, w = position, quat, velocity, omega
-    if type(p) is _ND:
-        p = p.tolist()
-    if type(q) is _ND:
-        q = q.tolist()
-    if type(v) is _ND:
-        v = v.tolist()
-    if type(w) is _ND:
-        w = w.tolist()
+    p, q, v, w = _plain(position, quat, velocity, omega)
     return _ODOMETRY.pack(ENCAPSULATION, ns // _NS, ns % _NS, _ODOM_FRAMES,
                           p[0], p[1], p[2], q[1], q[2], q[3], q[0],
                           _covariance_bytes(pose_covariance),
@@ -198,15 +195,7 @@ def estimate(est: Estimate, covariance: np.ndarray | None = None) -> bytes:
         pos_block = (r0[0], r0[1], r0[2], r1[0], r1[1], r1[2], r2[0], r2[1], r2[2])
         vel_block = (r3[3], r3[4], r3[5], r4[3], r4[4], r4[5], r5[3], r5[4], r5[5])
     ns = int(round(est.t * 1e9))
-    p, q, v, w = est.position, est.quat, est.velocity, est.omega
-    if type(p) is _ND:
-        p = p.tolist()
-    if type(q) is _ND:
-        q = q.tolist()
-    if type(v) is _ND:
-        v = v.tolist()
-    if type(w) is _ND:
-        w = w.tolist()
+    p, q, v, w = _plain(est.position, est.quat, est.velocity, est.omega)
     return _ESTIMATE.pack(ENCAPSULATION, ns // _NS, ns % _NS, _ODOM_FRAMES,
                           p[0], p[1], p[2], q[1], q[2], q[3], q[0],
                           pos_block[0] if est.position_healthy else UNHEALTHY, *pos_block[1:],
