@@ -50,7 +50,8 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    ticks from the differences of sim_node's own counters on its /diagnostics: each tick applies the
    newest command; ``late_commands`` counts ticks whose newest command does not answer the
    previous tick's data (the pipelined schedule), ``lost_ticks`` those whose newest command is
-   older than ``node.realtime_stale`` (the ``command_loss`` input is applied instead).
+   older than ``node.realtime_stale`` (the ``command_loss`` input is applied instead); the
+   plant's own stalls (``slips``: it paused sim time instead of catching up) go to stderr.
    ``imu_to_cmd_realtime_p99_ms`` is then measured as in 3 for ``LATENCY_SIM_S`` more.
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
@@ -420,8 +421,10 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         late = _counter(last, 'late_commands') - _counter(first, 'late_commands')
         lost = _counter(last, 'lost_ticks') - _counter(first, 'lost_ticks')
         out['realtime_missed_ticks_pct'] = 100.0 * (late + lost) / max(ticks, 1.0)
+        slips = _counter(last, 'slips') - _counter(first, 'slips')
         _say(f'realtime: {ticks:.0f} ticks from t={first[1]:.2f} to {last[1]:.2f} s sim '
-             f'(rtf {_rtf(first, last):.3f}): {late:.0f} late commands, {lost:.0f} lost ticks;'
+             f'(rtf {_rtf(first, last):.3f}): {late:.0f} late commands, {lost:.0f} lost ticks, '
+             f'{slips:.0f} slips of the plant (its own stalls);'
              f' controller modes on its 1 Hz diagnostics {"/".join(obs.modes)}, now '
              f'{obs.mode()}; since the start: {last[2].get("late_commands")} late, '
              f'{last[2].get("lost_ticks")} lost of {last[2].get("ticks")} ticks')

@@ -78,4 +78,4 @@ def test_realtime_graph_holds_the_hover_for_ten_seconds() -> None:
     print(f'\nrealtime hover: max error {max(errors) * 1e3:.1f} mm, rms '
           f'{math.sqrt(np.mean(np.square(errors))) * 1e3:.1f} mm over {sim:.1f} s; sim_node '
           f'ticks {last["ticks"]}, late commands {last["late_commands"]}, lost ticks '
-          f'{last["lost_ticks"]}')
+          f'{last["lost_ticks"]}, slips {last["slips"]}')

@@ -14,7 +14,9 @@ during tick k answers the data up to t_(k-1), so the plant integrates while the 
 ``node.command_loss`` policy until commands return.
 
 Real time: a thread paces ticks to the wall clock and applies the newest command; a command
-older than ``node.realtime_stale`` counts as lost.
+older than ``node.realtime_stale`` counts as lost. When the thread itself falls more than
+``node.realtime_max_lag`` behind (its process stalled), the plant slips (counted in ``slips``)
+rather than integrating a burst of ticks no command could answer.
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ class SimNodeConfig:
     command_timeout: float = spec('s', 'lockstep wait for a command (wall)', lo=0.01)
     lockstep_max_rtf: float = spec('-', 'lockstep: at most this many sim s per wall s (0: no '
                                    'limit)', lo=0.0)
+    realtime_max_lag: float = spec('s', 'realtime: a plant this far behind the wall clock slips '
+                                   '(pauses sim time) instead of catching up', lo=0.0)
     schema_version: int = spec('-', 'layout version of sim_node.yaml', lo=1, hi=1)
     command_loss: str = spec('', 'plant input when commands stop',
                              choices=('hold', 'motors_off'))
@@ -118,7 +122,7 @@ class SimNode(Node):
         self.last_cmd = np.zeros(4)
         self.latest = (np.zeros(4), -1.0)
         self.counters = {'ticks': 0, 'rejected_commands': 0, 'timeouts': 0, 'late_commands': 0,
-                         'lost_ticks': 0}
+                         'lost_ticks': 0, 'slips': 0}
         self.command_lost = False
         self._wait_since = time.monotonic()
         self._pace_origin = (time.monotonic(), self.plant.t)
@@ -329,8 +333,12 @@ class SimNode(Node):
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -0.1:
+            elif delay < -cfg.realtime_max_lag:
+                # This process fell behind (a stall of its own, not of the stack): slip, as a
+                # simulator below real time does, rather than integrate a burst of ticks that
+                # no command can answer (which the stale rule would turn into motors off).
                 next_t = time.monotonic()
+                self.counters['slips'] += 1
         if cfg.mode == 'lockstep':
             self._advance_safely()
 
