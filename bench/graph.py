@@ -48,9 +48,10 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    flight (climb and hover; counted whether or not it reaches HOVER; the controller modes on
    its 1 Hz diagnostics are reported), ``realtime_missed_ticks_pct`` = 100 (late + lost) /
    ticks from the differences of sim_node's own counters on its /diagnostics: each tick applies the
-   newest command; ``late_commands`` counts ticks whose newest command does not answer the
-   previous tick's data (the pipelined schedule), ``lost_ticks`` those whose newest command is
-   older than ``node.realtime_stale`` (the ``command_loss`` input is applied instead); the
+   command of lockstep's pipelined schedule (answering the data up to t_(n-1)), or the newest
+   older one: ``late_commands`` counts the ticks where the scheduled one had not come,
+   ``lost_ticks`` those whose newest command is older than ``node.realtime_stale`` (the
+   ``command_loss`` input is applied instead); the
    plant's own stalls (``slips``: it paused sim time instead of catching up) go to stderr.
    ``imu_to_cmd_realtime_p99_ms`` is then measured as in 3 for ``LATENCY_SIM_S`` more.
 

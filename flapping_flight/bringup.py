@@ -789,8 +789,12 @@ def describe_exit(code: int) -> str:
     return f'exit code {code}'
 
 
-def _preexec(nice: int = 0) -> Callable[[], None] | None:
-    """Return the child's preexec function: its niceness, and on Linux a SIGTERM on our death."""
+def child_preexec(nice: int = 0) -> Callable[[], None] | None:
+    """Return a child's preexec function: its niceness, and on Linux a SIGTERM on our death.
+
+    Used for the node processes and by the programs that start a launcher (demo, escape-graph),
+    so that no process of a graph outlives whoever started it.
+    """
     prctl = None
     if sys.platform.startswith('linux'):
         import ctypes
@@ -959,7 +963,7 @@ class Launcher:
             try:
                 proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, env=self.env, process_group=0,
-                                        preexec_fn=_preexec(launch.nice), close_fds=True)
+                                        preexec_fn=child_preexec(launch.nice), close_fds=True)
             except OSError as exc:
                 self.log(f'cannot start {launch.name} ({cmd[0]}): {exc}')
                 return False

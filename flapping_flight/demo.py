@@ -72,20 +72,24 @@ class _Client:
         from flapping_flight.interfaces import (CONTROLLER_STATE, ESCAPE_TRIGGER, LAND,
                                                 qos_profile, TAKEOFF)
         from flapping_flight.nodes.runner import BackgroundNode
-        self.spun = BackgroundNode('demo_client', domain_id, sim_time=True)
+        # Wall clock: the demo reads sim time from controller/state (no /clock at 500 Hz here).
+        self.spun = BackgroundNode('demo_client', domain_id)
         self.node = self.spun.node
         self.labels = TELEMETRY_LABELS
         self.state: tuple[float, ...] | None = None
         self.state_wall = time.monotonic()
+        # Raw and decoded by `wire`: the 500 Hz telemetry must not cost the flight its CPU.
         self.node.create_subscription(CONTROLLER_STATE.msg_type, CONTROLLER_STATE.name,
-                                      self._on_state, qos_profile(CONTROLLER_STATE.qos))
+                                      self._on_state, qos_profile(CONTROLLER_STATE.qos),
+                                      raw=True)
         srv = TAKEOFF.srv_type
         self.clients = {s.name: self.node.create_client(srv, s.name)
                         for s in (TAKEOFF, LAND, ESCAPE_TRIGGER)}
         self.spun.start()
 
-    def _on_state(self, msg) -> None:
-        self.state = tuple(msg.data)
+    def _on_state(self, buf: bytes) -> None:
+        from flapping_flight.nodes import wire
+        self.state = wire.array_fields(buf)[1]
         self.state_wall = time.monotonic()
 
     def value(self, label: str) -> float:
@@ -167,8 +171,11 @@ def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
         cmd += ['--domain-id', str(args.domain_id)]
     log = open(out / 'launch.log', 'w')
     _say('starting the graph: ' + ' '.join(cmd[3:]))
+    from flapping_flight.bringup import child_preexec
+    # Its own session (a terminal's Ctrl-C reaches the demo, which stops the graph), and on
+    # Linux SIGTERM from the kernel should the demo itself die: no graph outlives it.
     launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=child_preexec())
     client = None
     try:
         client = _Client(args.domain_id)

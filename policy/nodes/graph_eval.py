@@ -140,7 +140,9 @@ def _launch(seed: int, weights: str, domain: int, log: IO[str]) -> subprocess.Po
            '--seed', str(seed), '--domain-id', str(domain)]
     if weights:
         cmd += ['--set', f'policy_node.weights={weights}']
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
+    from flapping_flight.bringup import child_preexec
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=child_preexec())  # no graph outlives this process
 
 
 def _stop(proc: subprocess.Popen) -> None:

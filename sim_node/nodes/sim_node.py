@@ -13,10 +13,11 @@ during tick k answers the data up to t_(k-1), so the plant integrates while the 
 ``node.command_timeout`` wall seconds the node logs it and runs on in real time with the
 ``node.command_loss`` policy until commands return.
 
-Real time: a thread paces ticks to the wall clock and applies the newest command; a command
-older than ``node.realtime_stale`` counts as lost. When the thread itself falls more than
-``node.realtime_max_lag`` behind (its process stalled), the plant slips (counted in ``slips``)
-rather than integrating a burst of ticks no command could answer.
+Real time: a thread paces ticks to the wall clock and applies, on the same pipelined schedule,
+the command answering the data it needs, or the newest older one when that has not come (a
+late tick); a command older than ``node.realtime_stale`` counts as lost. When the thread itself
+falls more than ``node.realtime_max_lag`` behind (its process stalled), the plant slips
+(counted in ``slips``) rather than integrating a burst of ticks no command could answer.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import threading
 import time
+from typing import Any
 
 from flapping_flight.config import load_params, spec
 from flapping_flight.interfaces import (CLOCK_TOPIC, DIAGNOSTICS, GROUND_TRUTH, IMU_RAW, MAG,
@@ -64,6 +66,10 @@ class SimNodeConfig:
                                  lo=0.0)
     wing_state_substeps: int = spec('substeps', 'sim/wing_state decimation', lo=1)
     diagnostics_period: float = spec('s', 'sim-time period of /diagnostics', lo=0.01)
+
+
+#: Real time: received commands kept, in ticks behind the newest (the stale rule is far shorter).
+REALTIME_KEPT = 64
 
 
 class _Stopped(Exception):
@@ -118,9 +124,9 @@ class SimNode(Node):
     def _reset_plant(self, seed: int | None) -> None:
         self.state = self.plant.reset(seed=seed)
         self.tick = 0
-        self.commands: dict[int, np.ndarray] = {}
+        # Lockstep: stamp tick -> command; real time: stamp tick -> (command, stamp).
+        self.commands: dict[int, Any] = {}
         self.last_cmd = np.zeros(4)
-        self.latest = (np.zeros(4), -1.0)
         self.counters = {'ticks': 0, 'rejected_commands': 0, 'timeouts': 0, 'late_commands': 0,
                          'lost_ticks': 0, 'slips': 0}
         self.command_lost = False
@@ -150,8 +156,9 @@ class SimNode(Node):
         with self._lock:
             tick = int(round((stamp - self._time_offset) / self.period))
             if self._node.value.mode == 'realtime':
-                if stamp >= self.latest[1]:
-                    self.latest = (cmd, stamp)
+                self.commands[tick] = (cmd, stamp)
+                for old in [k for k in self.commands if k < tick - REALTIME_KEPT]:
+                    del self.commands[old]
                 return
             self.commands[tick] = cmd
             if self.command_lost:
@@ -300,6 +307,22 @@ class SimNode(Node):
             self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
             self._thread.start()
 
+    def _realtime_command(self) -> tuple[np.ndarray, float, bool]:
+        """Return (command, its stamp, late) for the next real-time tick (-1 stamp: none yet).
+
+        The schedule is lockstep's: tick n applies the command answering the data of tick
+        ``_needed_stamp_tick(n)``, never a fresher one (a fast stack must not shorten the
+        pipelined delay the controller and the policy were built for); when that one has not
+        come, the newest older one, and the tick counts as late.
+        """
+        need = self._needed_stamp_tick(self.tick)
+        usable = [k for k in self.commands if k <= need]
+        if not usable:
+            return self.last_cmd, -1.0, False
+        k = max(usable)
+        cmd, stamp = self.commands[k]
+        return cmd, stamp, k < need
+
     def _loss_command(self) -> np.ndarray:
         return self.last_cmd.copy() if self._node.value.command_loss == 'hold' else np.zeros(4)
 
@@ -316,14 +339,13 @@ class SimNode(Node):
                     cmd = self._loss_command()
                     self.counters['lost_ticks'] += 1
                 else:
-                    cmd, stamp = self.latest
+                    cmd, stamp, late = self._realtime_command()
                     now = self.plant.t + self._time_offset
-                    expected = now - self.period * (2 if cfg.pipeline else 1)
                     if stamp < 0.0 or now - stamp > cfg.realtime_stale:
                         cmd = self._loss_command() if stamp >= 0.0 else np.zeros(4)
                         if stamp >= 0.0:
                             self.counters['lost_ticks'] += 1
-                    elif stamp < expected - 1e-9:
+                    elif late:
                         self.counters['late_commands'] += 1
                 try:
                     self._integrate(cmd)
