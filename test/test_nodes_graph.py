@@ -265,7 +265,8 @@ def test_bad_commands_are_rejected_counted_and_change_nothing(flight: _Flight) -
     after = [d for d in flight.diag
              if d[0] == 'sim_node' and float(d[2]['sim_time']) > flight.t_bad]
     assert after, 'no sim_node diagnostics after the bad commands'
-    assert int(after[0][2]['rejected_commands']) == flight.bad_sent
+    # The newest report: the plant's sim time may pass a report before the bad commands land.
+    assert int(after[-1][2]['rejected_commands']) == flight.bad_sent
     log = flight.logs['sim_node']
     assert 'rejected wingbeat_cmd' in log and 'holding the last safe command' in log
     # The ground-truth equality of the other test covers 'change nothing'; here the hover held.

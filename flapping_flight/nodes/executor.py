@@ -39,6 +39,7 @@ except ImportError:  # pragma: no cover - the name moved between rclpy releases
     from rclpy.handle import InvalidHandle
 
 WAITABLE_PERIOD = 0.25  # s wall: QoS-event waitables are served at least this often
+SHUTDOWN_CHECK = 0.1    # s wall: spin() re-checks the context at least this often
 
 
 class _WaitPlan:
@@ -100,9 +101,14 @@ class TickExecutor(SingleThreadedExecutor):
         self._last_slow = time.monotonic()
 
     def spin(self) -> None:
-        """Execute callbacks until shutdown."""
+        """Execute callbacks until shutdown, re-checking it at least every ``SHUTDOWN_CHECK``.
+
+        The bound covers a lost wake-up: a signal's guard trigger taken by a hand-over before
+        the signal handler has shut the context down would otherwise leave the idle wait
+        blocked for good (seen once: a node that never stopped on SIGINT).
+        """
         while self._context.ok() and not self._is_shutdown:
-            self.spin_once()
+            self.spin_once(timeout_sec=SHUTDOWN_CHECK)
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Wait for work once; run every ready callback (the base runs tasks and guards)."""
