@@ -397,6 +397,13 @@ def _kind(value: Any) -> type:
         value)
 
 
+def _check_node(node: Any, names: set[str], source: str, key: str) -> None:
+    """Raise GraphError at `key` unless `node` names a node of the graph."""
+    if node not in names:
+        raise GraphError(source, key,
+                         f'no node of that name in the graph ({", ".join(sorted(names))})')
+
+
 def _recording(raw: Any, entries: list[NodeEntry], source: str) -> dict:
     if not isinstance(raw, dict):
         raise GraphError(source, 'recording', f'expected a mapping of node names to parameter '
@@ -404,9 +411,7 @@ def _recording(raw: Any, entries: list[NodeEntry], source: str) -> dict:
     names = {e.name for e in entries}
     out = {}
     for node, values in raw.items():
-        if node not in names:
-            raise GraphError(source, f'recording.{node}',
-                             f'no node of that name in the graph ({", ".join(sorted(names))})')
+        _check_node(node, names, source, f'recording.{node}')
         if not isinstance(values, dict) or not values:
             raise GraphError(source, f'recording.{node}', f'expected a mapping of parameter '
                              f'names to values, got {values!r}')
@@ -429,9 +434,7 @@ def _options(raw: Any, entries: list[NodeEntry], source: str) -> dict:
             raise GraphError(source, f'options.{option}', f'expected a mapping of node names to '
                              f'parameter keys, got {targets!r}')
         for node, key in targets.items():
-            if node not in names:
-                raise GraphError(source, f'options.{option}.{node}',
-                                 f'no node of that name in the graph ({", ".join(sorted(names))})')
+            _check_node(node, names, source, f'options.{option}.{node}')
             if not isinstance(key, str) or not key:
                 raise GraphError(source, f'options.{option}.{node}',
                                  f'expected a parameter key, got {key!r}')

@@ -25,6 +25,7 @@ import sys
 import time
 
 from flapping_flight.config import build, load_params, spec
+from flapping_flight.nodes import wire
 
 DEMO_FILE = 'demo'
 
@@ -88,7 +89,6 @@ class _Client:
         self.spun.start()
 
     def _on_state(self, buf: bytes) -> None:
-        from flapping_flight.nodes import wire
         self.state = wire.array_fields(buf)[1]
         self.state_wall = time.monotonic()
 

@@ -52,7 +52,6 @@ class _WaitPlan:
         self.key = key
         self.subs, self.timers, self.services, self.clients = [], [], [], []
         self.node_guards = []
-        self.slow = False       # a coroutine callback: the base executor runs everything
         self.waitables = False
         for node in nodes:
             self.subs.extend(node.subscriptions)
@@ -61,6 +60,7 @@ class _WaitPlan:
             self.clients.extend(node.clients)
             self.node_guards.extend(node.guards)
             self.waitables = self.waitables or any(True for _ in node.waitables)
+        # A coroutine callback: the base executor runs everything.
         self.slow = any(inspect.iscoroutinefunction(e.callback)
                         for e in self.subs + self.timers + self.services)
         self.guards = self.node_guards + executor_guards
@@ -93,7 +93,7 @@ def _plan_key(nodes: list) -> tuple:
 
 
 class TickExecutor(SingleThreadedExecutor):
-    """A SingleThreadedExecutor whose subscription callbacks skip the wait-set rebuild."""
+    """A SingleThreadedExecutor that runs ready callbacks without rebuilding its wait set."""
 
     def __init__(self, *, context: Any = None) -> None:
         super().__init__(context=context)

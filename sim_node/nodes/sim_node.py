@@ -316,7 +316,10 @@ class SimNode(Node):
         come, the newest older one, and the tick counts as late.
         """
         need = self._needed_stamp_tick(self.tick)
-        usable = [k for k in self.commands if k <= need]
+        if need in self.commands:   # the usual case: the scheduled answer has come
+            cmd, stamp = self.commands[need]
+            return cmd, stamp, False
+        usable = [k for k in self.commands if k < need]
         if not usable:
             return self.last_cmd, -1.0, False
         k = max(usable)
