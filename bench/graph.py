@@ -1,8 +1,9 @@
 """Benchmark of the whole simulated node graph; prints ``name: value`` lines measured in one run.
 
 The graph is the project's own: ``python -m flapping_flight.cli launch sim`` (params/
-graph_sim.yaml: sim_node, marg_fusion_node, position_fusion_node, controller_node, policy_node;
-no recorder), each node its own process on the SingleThreadedExecutor of
+graph_sim.yaml: sim_node in one process; marg_fusion_node, position_fusion_node,
+controller_node and policy_node composed in the flight_stack ``node_container``, with the
+in-process delivery of `flapping_flight.nodes.intra`; no recorder), on the executor of
 `flapping_flight.nodes.runner`, in the domain ``$FLAPPING_BENCH_DOMAIN`` (default 77) on
 loopback. This process is the only observer: one rclpy node (wall clock, no use_sim_time, so
 no /clock subscription) that calls ``takeoff`` and reads /diagnostics (1 Hz of sim time per
@@ -25,24 +26,25 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    round trip: 1.0 means the graph ticks as fast as rclpy's wake-ups allow; above that is the
    nodes' work, the other messages of a tick (the plant publishes about nine, /clock reaches
    every sim-time node) and the contention of six processes for two cores.
-3. IMU to command latency, in the same lockstep hover, right after the RTF window, over
+3. IMU to command latency in lockstep, in the same hover, right after the RTF window, over
    ``LATENCY_SIM_S`` sim seconds. How the graph stamps: plant tick k integrates [t_k, t_k+1) and
-   then publishes its IMU samples stamped t_k and t_k + 1 ms; marg_fusion_node closes its tick
-   [t_k, t_k+1) on the sample at t_k + 1 ms (and the magnetometer's) and stamps imu/data t_k+1;
-   position_fusion_node stamps odom t_k+1; controller_node publishes the wingbeat_cmd whose
-   last value (the stamp) is t_k+1. So the command stamped t answers, and was computed from,
-   the IMU sample stamped t - 1 ms, the newest before t. This process subscribes both topics
-   (imu/data_raw raw, its stamp read from the CDR) and, for each command stamped t, takes the
-   latency as the command's reception time minus that IMU sample's reception time, both
-   wall-clock receive times in this one process: the DDS reception timestamps of rmw's
-   MessageInfo (``received_timestamp``: the system clock when this process's reader got the
-   sample, before it waits in the executor), so the delivery of the two messages to this
-   observer cancels to first order and its own callback queueing does not enter:
-   ``imu_to_cmd_p50_ms``, ``imu_to_cmd_p99_ms``. Cross-checks: ``imu_to_cmd_src_p99_ms`` from
-   the DDS source timestamps (the publishers' system clock at publication, same machine: the
-   publication-to-publication time exactly), and on stderr the same from time.monotonic() in
-   the callbacks. ``graph_lockstep_rtf_observed`` is the RTF of this window (the observer's 1.5k
-   messages/s cost CPU that the graph shares).
+   then publishes its magnetometer and mocap samples, /clock t_k+1 and, last of what the stack
+   reads, its IMU samples stamped t_k and t_k + 1 ms; marg_fusion_node closes its tick
+   [t_k, t_k+1) on the sample at t_k + 1 ms and stamps imu/data t_k+1; position_fusion_node
+   stamps odom t_k+1; controller_node publishes the wingbeat_cmd whose last value (the stamp)
+   is t_k+1. So the command stamped t answers, and was computed from, the IMU sample stamped
+   t - 1 ms, the newest before t. This process subscribes both topics (imu/data_raw raw, its
+   stamp read from the CDR) and, for each command stamped t, takes the latency as the
+   command's reception time minus that IMU sample's reception time, both wall-clock receive
+   times in this one process: the DDS reception timestamps of rmw's MessageInfo
+   (``received_timestamp``: the system clock when this process's reader got the sample, before
+   it waits in the executor), so the delivery of the two messages to this observer cancels to
+   first order and its own callback queueing does not enter: ``imu_to_cmd_lockstep_p50_ms``,
+   ``_p99_ms``. This is not the stack's latency but the pipeline's queue: the pipelined plant
+   publishes tick k+1's samples the moment it has the command of tick k-1, so a sample waits
+   behind the tick the stack is computing, one to two stack ticks by construction (it falls
+   as the graph gets faster). ``graph_lockstep_rtf_observed`` is the RTF of this window (the
+   observer's 1.5k messages/s cost CPU that the graph shares).
 4. Real time (``--mode realtime``, a fresh graph): take off, then from the next sim_node
    /diagnostics after the takeoff was accepted, over ``REALTIME_SIM_S`` sim seconds of the
    flight (climb and hover; counted whether or not it reaches HOVER; the controller modes on
@@ -53,7 +55,13 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    ``lost_ticks`` those whose newest command is older than ``node.realtime_stale`` (the
    ``command_loss`` input is applied instead); the
    plant's own stalls (``slips``: it paused sim time instead of catching up) go to stderr.
-   ``imu_to_cmd_realtime_p99_ms`` is then measured as in 3 for ``LATENCY_SIM_S`` more.
+   Then, for ``REALTIME_LATENCY_SIM_S`` more, the IMU to command latency as in 3: here the
+   plant paces itself to the wall clock and nothing queues ahead of a sample, so this is the
+   flight stack's latency as the robot has it, the issue's figure: ``imu_to_cmd_p50_ms``,
+   ``imu_to_cmd_p99_ms``. Cross-checks: ``imu_to_cmd_src_p99_ms`` from the DDS source
+   timestamps (the publishers' system clock at publication, same machine: the
+   publication-to-publication time exactly), and on stderr the same from time.monotonic() in
+   the callbacks.
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
 stderr; the launcher's logs to a temporary folder named there. Every wait is bounded; every
@@ -87,7 +95,8 @@ WARMUP_PINGS = 200        # discarded first round trips
 PING_TOPIC = 'bench_graph/ping'
 PONG_TOPIC = 'bench_graph/pong'
 RTF_SIM_S = 6.0           # s sim of hover for the lockstep real-time factor
-LATENCY_SIM_S = 4.0       # s sim of hover with the latency subscriptions
+LATENCY_SIM_S = 4.0       # s sim of lockstep hover with the latency subscriptions
+REALTIME_LATENCY_SIM_S = 8.0  # s sim of real-time hover with them (4,000 commands for the p99)
 REALTIME_SIM_S = 6.0      # s sim of hover counted in real time
 STARTUP_S = 60.0          # s wall: graph up and takeoff accepted
 TAKEOFF_S = 45.0          # s wall: takeoff accepted to HOVER
@@ -399,9 +408,8 @@ def lockstep(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         if lat['dds'].size == 0:
             raise BenchError('lockstep: no command matched with an IMU sample')
         _say('lockstep latency: ' + _latency_text(lat))
-        out['imu_to_cmd_p50_ms'] = float(np.median(lat['dds']) * 1e3)
-        out['imu_to_cmd_p99_ms'] = float(np.percentile(lat['dds'], 99) * 1e3)
-        out['imu_to_cmd_src_p99_ms'] = float(np.percentile(lat['source'], 99) * 1e3)
+        out['imu_to_cmd_lockstep_p50_ms'] = float(np.median(lat['dds']) * 1e3)
+        out['imu_to_cmd_lockstep_p99_ms'] = float(np.percentile(lat['dds'], 99) * 1e3)
     finally:
         obs.stop_latency()
         stop_graph(proc, log_path)
@@ -430,12 +438,15 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
              f'{obs.mode()}; since the start: {last[2].get("late_commands")} late, '
              f'{last[2].get("lost_ticks")} lost of {last[2].get("ticks")} ticks')
         obs.start_latency()
-        obs.sim_window(LATENCY_SIM_S, proc, 'realtime latency window')
+        obs.sim_window(REALTIME_LATENCY_SIM_S, proc, 'realtime latency window')
         obs.stop_latency()
         lat = obs.latencies(period)
-        if lat['dds'].size:
-            out['imu_to_cmd_realtime_p99_ms'] = float(np.percentile(lat['dds'], 99) * 1e3)
-            _say('realtime latency: ' + _latency_text(lat))
+        if lat['dds'].size == 0:
+            raise BenchError('realtime: no command matched with an IMU sample')
+        _say('realtime latency: ' + _latency_text(lat))
+        out['imu_to_cmd_p50_ms'] = float(np.median(lat['dds']) * 1e3)
+        out['imu_to_cmd_p99_ms'] = float(np.percentile(lat['dds'], 99) * 1e3)
+        out['imu_to_cmd_src_p99_ms'] = float(np.percentile(lat['source'], 99) * 1e3)
     finally:
         obs.stop_latency()
         stop_graph(proc, log_path)
@@ -504,8 +515,9 @@ def main() -> None:
         figures['graph_tick_over_bare_roundtrip'] = tick_ms / figures['rclpy_roundtrip_p50_ms']
     names = ('rclpy_roundtrip_p50_ms', 'rclpy_roundtrip_p99_ms', 'graph_lockstep_rtf',
              'graph_lockstep_rtf_observed', 'graph_tick_ms', 'graph_tick_over_bare_roundtrip',
-             'imu_to_cmd_p50_ms', 'imu_to_cmd_p99_ms', 'imu_to_cmd_src_p99_ms',
-             'realtime_missed_ticks_pct', 'imu_to_cmd_realtime_p99_ms')
+             'imu_to_cmd_lockstep_p50_ms', 'imu_to_cmd_lockstep_p99_ms',
+             'realtime_missed_ticks_pct', 'imu_to_cmd_p50_ms', 'imu_to_cmd_p99_ms',
+             'imu_to_cmd_src_p99_ms')
     for name in names:
         _figure(name, figures.get(name, math.nan))
     _say(f'done in {time.monotonic() - wall0:.0f} s wall')

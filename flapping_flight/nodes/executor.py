@@ -17,9 +17,13 @@ unchanged: one such hand-over rebuilds the full wait set, 1-2 ms in the four-nod
 so a service call costs no hand-over (measured: the few hand-overs of one escape trigger used
 to starve the 500 Hz stream for 10 ms in real time). QoS-event waitables (incompatible QoS
 warnings) are not waited on; they are served by that machinery on every hand-over and at least
-every ``WAITABLE_PERIOD`` seconds. A node with a coroutine callback makes the executor run
+every ``WAITABLE_PERIOD`` seconds (5 s: a warning a few seconds late costs nothing, while the
+hand-overs at 4 per second, 0.1-1.1 ms each in the flight-stack container, were measured among
+the late commands in real time). A node with a coroutine callback makes the executor run
 everything the base's way. Single-threaded like its base: one callback at a time, in the
-spinning thread.
+spinning thread. In a container, ``intra`` (`flapping_flight.nodes.intra`) delivers what a
+callback published to the other nodes of the process right after that callback, and leaves
+the subscriptions it serves out of the wait set while they have no publisher elsewhere.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ try:
 except ImportError:  # pragma: no cover - the name moved between rclpy releases
     from rclpy.handle import InvalidHandle
 
-WAITABLE_PERIOD = 0.25  # s wall: QoS-event waitables are served at least this often
+WAITABLE_PERIOD = 5.0   # s wall: QoS-event waitables are served at least this often
 SHUTDOWN_CHECK = 0.1    # s wall: spin() re-checks the context at least this often
 
 
@@ -48,13 +52,14 @@ class _WaitPlan:
     __slots__ = ('key', 'subs', 'timers', 'services', 'clients', 'guards', 'node_guards',
                  'slow', 'waitables', 'wait_set', 'adds', 'by_pointer')
 
-    def __init__(self, key: tuple, nodes: list, executor_guards: list, context: Any) -> None:
+    def __init__(self, key: tuple, nodes: list, executor_guards: list, context: Any,
+                 muted: Any = ()) -> None:
         self.key = key
         self.subs, self.timers, self.services, self.clients = [], [], [], []
         self.node_guards = []
         self.waitables = False
         for node in nodes:
-            self.subs.extend(node.subscriptions)
+            self.subs.extend(s for s in node.subscriptions if s not in muted)
             self.timers.extend(node.timers)
             self.services.extend(node.services)
             self.clients.extend(node.clients)
@@ -99,6 +104,9 @@ class TickExecutor(SingleThreadedExecutor):
         super().__init__(context=context)
         self._plan: _WaitPlan | None = None
         self._last_slow = time.monotonic()
+        #: The container's in-process routes (`flapping_flight.nodes.intra`), run after each
+        #: callback; None: every message goes through DDS.
+        self.intra: Any = None
 
     def spin(self) -> None:
         """Execute callbacks until shutdown, re-checking it at least every ``SHUTDOWN_CHECK``.
@@ -113,13 +121,19 @@ class TickExecutor(SingleThreadedExecutor):
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Wait for work once; run every ready callback (the base runs tasks and guards)."""
         nodes = self.get_nodes()
-        key = _plan_key(nodes)
+        intra = self.intra
+        if intra is not None:
+            intra.check()
+            key = (intra.version, *_plan_key(nodes))
+        else:
+            key = _plan_key(nodes)
         plan = self._plan
         if plan is None or plan.key != key:
             plan = self._plan = _WaitPlan(key, nodes, [self._guard, self._sigint_gc],
-                                          self._context)
+                                          self._context, () if intra is None else intra.muted)
         if plan.slow:
             super().spin_once(timeout_sec)
+            self._drain()
             return
         if self._pending_tasks() or (plan.waitables
                                      and time.monotonic() - self._last_slow > WAITABLE_PERIOD):
@@ -128,6 +142,11 @@ class TickExecutor(SingleThreadedExecutor):
             self._wait_and_run(plan, timeout_sec_to_nsec(timeout_sec))
         except InvalidHandle:
             self._plan = None  # an entity went away under us: rebuild next time
+
+    def _drain(self) -> None:
+        """Run the in-process deliveries the callbacks so far have queued."""
+        if self.intra is not None:
+            self.intra.drain()
 
     def _wait_and_run(self, plan: _WaitPlan, timeout_nsec: int) -> None:
         """Wait once on the plan's entities; run what is ready, in rclpy's order per kind."""
@@ -146,14 +165,21 @@ class TickExecutor(SingleThreadedExecutor):
                 node_guard = True
         ready = {kind: wait_set.get_ready_entities(kind)
                  for kind in ('timer', 'subscription', 'client', 'service')}
+        # After each callback, what it published to a node of this process is delivered
+        # before the next ready entity is taken: one tick's chain runs through in one wake-up.
+        drain = self._drain
         for pointer in ready['timer']:
             self._call_timer(plan.by_pointer['timer'].get(pointer))
+            drain()
         for pointer in ready['subscription']:
             self._take_and_call(plan.by_pointer['subscription'].get(pointer))
+            drain()
         for pointer in ready['client']:
             self._take_response(plan.by_pointer['client'].get(pointer))
+            drain()
         for pointer in ready['service']:
             self._serve(plan.by_pointer['service'].get(pointer))
+            drain()
         # The executor's own guard only wakes the wait (a node added, a task done, shutdown;
         # a future's done-callback becomes a task): work for the base only when a task waits.
         if node_guard or (guards_ready and self._pending_tasks()):
@@ -217,3 +243,4 @@ class TickExecutor(SingleThreadedExecutor):
         """Let SingleThreadedExecutor run one round of everything ready (never blocks)."""
         self._last_slow = time.monotonic()
         super().spin_once(timeout_sec=0.0)
+        self._drain()

@@ -86,11 +86,18 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         share_clock(nodes)
         freeze_startup_objects()
         executor = make_executor()
+        intra = route_in_process(nodes, executor)
+        if intra is not None and intra.routes:
+            nodes[0].get_logger().info('in-process delivery: ' + ', '.join(
+                f'{topic} ({len(inboxes)} subscription{"s" * (len(inboxes) > 1)})'
+                for topic, inboxes in sorted(intra.routes.items())))
         for node in nodes:
             executor.add_node(node)
         try:
             _spin(executor)
         finally:
+            if intra is not None:
+                intra.drain()  # nothing published is held back
             executor.shutdown()
     except ParameterFileError as exc:
         sys.stderr.write(f'{exc}\n')
@@ -111,6 +118,22 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def route_in_process(nodes: Sequence[Any], executor: Any) -> Any:
+    """Give several nodes on a TickExecutor in-process delivery of their raw topics.
+
+    Returns the `flapping_flight.nodes.intra.IntraProcess` installed on the executor, or None:
+    one node, another executor, or ``$FLAPPING_FLIGHT_INTRA_PROCESS=off``.
+    """
+    from .intra import ENV_SWITCH, IntraProcess
+    switch = os.environ.get(ENV_SWITCH, 'on')
+    if switch not in ('on', 'off'):
+        raise ValueError(f'${ENV_SWITCH}: expected on or off, got {switch!r}')
+    if len(nodes) < 2 or switch == 'off' or not hasattr(executor, 'intra'):
+        return None
+    executor.intra = IntraProcess(list(nodes))
+    return executor.intra
 
 
 def freeze_startup_objects() -> None:

@@ -224,16 +224,18 @@ class SimNode(Node):
         self._publish(result)
 
     def _publish(self, result) -> None:
-        """Publish tick k's sensor samples, then /clock, then what only observers read.
+        """Publish tick k's magnetometer and mocap samples, /clock, the IMU samples, then the rest.
 
-        /clock follows the samples the stack consumes (position_fusion_node takes the mocap
-        poses published before the /clock of a tick as that tick's), so the stack can run its
-        tick while the ground truth and the wing state are still being published.
+        The order is the stack's: position_fusion_node takes the mocap poses published before
+        the /clock of a tick as that tick's and runs the tick once that /clock has come, and
+        marg_fusion_node closes its tick on the last of the tick's IMU and magnetometer
+        samples. So the tick's last IMU sample, published last of what the stack consumes,
+        sets the whole tick off the moment it arrives (the IMU-to-command latency of
+        bench/graph.py is counted from its publication), while the ground truth and the wing
+        state, which only observers read, are still being published.
         """
         off = self._time_offset
         pubs = self._pubs
-        for s in result.sensors.imu:
-            pubs[IMU_RAW.name].publish(wire.imu_raw(_shift(s, off)))
         for s in result.sensors.mag:
             pubs[MAG.name].publish(wire.mag(_shift(s, off)))
         for s in result.sensors.mocap:
@@ -241,6 +243,8 @@ class SimNode(Node):
         state = result.state
         now = state.t + off
         pubs[CLOCK_TOPIC.name].publish(wire.clock(now))
+        for s in result.sensors.imu:
+            pubs[IMU_RAW.name].publish(wire.imu_raw(_shift(s, off)))
         pubs[GROUND_TRUTH.name].publish(wire.odometry(
             now, state.position, state.quat, state.velocity, state.omega))
         step = self._node.value.wing_state_substeps
