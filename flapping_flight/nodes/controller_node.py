@@ -69,7 +69,7 @@ from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, LAND, MAN
                                         POLICY_RESIDUAL, qos_profile, SETPOINT, SETPOINT_JUMP,
                                         TAKEOFF, TRACK, WINGBEAT_CMD, WORLD_FRAME)
 from flapping_flight.nodes import convert, wire
-from flapping_flight.nodes.diagnostics import diagnostic_array, ERROR, OK, WARN
+from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, ERROR, OK, WARN
 from flapping_flight.nodes.params import (ConfigParameters, ParameterFileError,
                                           params_files_from_argv)
 from flapping_flight.nodes.runner import run_node
@@ -253,7 +253,7 @@ class ControllerNode(Node):
             self._pub_state.publish(wire.labelled_array(telemetry, TELEMETRY_LABELS))
         self._after_request()
         if self._diag.due(t):
-            self._diagnostics(t)
+            after_tick(self, self._diagnostics, t)
 
     def _after_request(self) -> None:
         """Log the supervisor's mode changes; end the maneuver when the supervisor ended it."""

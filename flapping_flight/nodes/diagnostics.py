@@ -1,8 +1,8 @@
-"""Build diagnostic_msgs/DiagnosticArray messages from plain dictionaries."""
+"""DiagnosticArray messages from plain dictionaries, and work run off the tick (`after_tick`)."""
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
@@ -18,6 +18,22 @@ def diagnostic_array(stamp: Any, name: str, level: int, message: str,
     msg.header.stamp = stamp
     msg.status = [status]
     return msg
+
+
+def after_tick(node: Any, work: Callable[..., Any], *args: Any) -> None:
+    """Run ``work(*args)`` once the tick in progress is out: at once, or later in a container.
+
+    A node in a ``node_container`` with in-process delivery has ``run_later``
+    (`flapping_flight.nodes.intra.IntraProcess.later`): the work then runs after the tick's
+    chain has published its command. For what the command does not wait for: the 1 Hz
+    diagnostics of the four stack nodes fall on the same tick and cost about 1 ms together
+    (measured), which made about one real-time command a second late.
+    """
+    later = getattr(node, 'run_later', None)
+    if later is None:
+        work(*args)
+    else:
+        later(work, *args)
 
 
 def _fmt(value: Any) -> str:

@@ -16,7 +16,8 @@ publication order, exactly as through DDS, only sooner; a message object publish
 topic is serialized once (DDS carries those bytes) and a message subscription gets it
 deserialized. All of a topic's local subscriptions are routed, message ones too, so the order
 across topics between two nodes of the process is kept (the policy's setpoint jump and its
-first residual reach the controller in the order it published them).
+first residual reach the controller in the order it published them). Work a node hands to
+`later` (its diagnostics, `flapping_flight.nodes.diagnostics.after_tick`) runs after that.
 
 The DDS subscriptions stay (``ros2 node info`` and the graph look as before), but while every
 publisher of a routed topic is in this process they are left out of the executor's wait set
@@ -86,6 +87,9 @@ class IntraProcess:
         self._queue: deque[tuple[_Inbox, bytes]] = deque()
         self._deferred: list[tuple[Callable, Any]] = []
         self._local_publishers: dict[str, int] = {}
+        self._later: list[tuple[Callable, tuple]] = []
+        for node in self._nodes:
+            node.run_later = self.later
         by_topic: dict[str, list[tuple[Any, _Inbox]]] = {}
         for node in nodes:
             for sub in node.subscriptions:
@@ -135,27 +139,34 @@ class IntraProcess:
         pub.publish = publish
 
     def drain(self) -> None:
-        """Deliver the queued messages in-process, in publication order; then publish them.
+        """Deliver the queued messages in-process, in order; publish them; then run `later`.
 
         The DDS publication of a routed message waits until the in-process chain it started
         has run through (one publish to another process costs tens of microseconds, measured),
         so the tick's command goes out before the stack's intermediate messages do; each
         topic's messages still go out in order, and before the next wake-up.
         """
-        queue = self._queue
-        while queue:
-            inbox, buf = queue.popleft()
-            if inbox.with_info:
-                now = time.time_ns()
-                inbox.callback(buf, {'source_timestamp': now, 'received_timestamp': now,
-                                     'publication_sequence_number': 0,
-                                     'reception_sequence_number': 0})
-            else:
-                inbox.callback(buf)
-        deferred = self._deferred
-        while deferred:
-            publish_dds, msg = deferred.pop(0)
-            publish_dds(msg)
+        queue, deferred, work = self._queue, self._deferred, self._later
+        while queue or deferred or work:
+            while queue:
+                inbox, buf = queue.popleft()
+                if inbox.with_info:
+                    now = time.time_ns()
+                    inbox.callback(buf, {'source_timestamp': now, 'received_timestamp': now,
+                                         'publication_sequence_number': 0,
+                                         'reception_sequence_number': 0})
+                else:
+                    inbox.callback(buf)
+            while deferred:
+                publish_dds, msg = deferred.pop(0)
+                publish_dds(msg)
+            if work:
+                fn, args = work.pop(0)
+                fn(*args)
+
+    def later(self, work: Callable[..., Any], *args: Any) -> None:
+        """Run ``work(*args)`` at the end of the current `drain`, after the deferred publishes."""
+        self._later.append((work, args))
 
     def check(self, now: float | None = None, force: bool = False) -> list[str]:
         """Mute the routed subscriptions of topics without a publisher in another process.

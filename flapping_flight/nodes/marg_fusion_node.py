@@ -28,7 +28,7 @@ from flapping_flight.estimation.load import (load_gravity, load_wingbeat_frequen
                                              MARG_NODE)
 from flapping_flight.interfaces import DIAGNOSTICS, IMU_FUSED, IMU_RAW, MAG, qos_profile
 from flapping_flight.nodes import convert, wire
-from flapping_flight.nodes.diagnostics import diagnostic_array, OK, WARN
+from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
 from flapping_flight.nodes.stack_nodes import (check_overrides, FusionNodeConfig, NODE_KEY,
@@ -109,7 +109,7 @@ class MargFusionNode(Node):
                                        f'at t={t:.3f} s')
             self._last = (t, att.healthy)
             if self._diag.due(t):
-                self._diagnostics(t, att)
+                after_tick(self, self._diagnostics, t, att)
 
     def _diagnostics(self, t: float, att) -> None:
         marg = self.stack.marg

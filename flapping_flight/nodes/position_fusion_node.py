@@ -42,7 +42,7 @@ from flapping_flight.estimation.load import (load_gravity, MARG_KEY, MARG_NODE, 
 from flapping_flight.interfaces import (CLOCK_TOPIC, DIAGNOSTICS, IMU_FUSED, MOCAP_POSE, ODOM,
                                         qos_profile)
 from flapping_flight.nodes import convert, wire
-from flapping_flight.nodes.diagnostics import diagnostic_array, OK, WARN
+from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
 from flapping_flight.nodes.stack_nodes import (check_overrides, NODE_KEY, node_settings,
@@ -174,7 +174,7 @@ class PositionFusionNode(Node):
                                    f't={t:.3f} s (mocap age {pos.mocap_age:.3f} s)')
         self._healthy = pos.healthy
         if self._diag.due(t):
-            self._diagnostics(t, pos)
+            after_tick(self, self._diagnostics, t, pos)
 
     def _diagnostics(self, t: float, pos) -> None:
         filt = self.stack.position

@@ -47,7 +47,7 @@ from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, ESCAPE_TR
                                         ODOM, POLICY_RESIDUAL, POLICY_STATE, qos_profile,
                                         SETPOINT, SETPOINT_JUMP)
 from flapping_flight.nodes import convert, wire
-from flapping_flight.nodes.diagnostics import diagnostic_array, OK, WARN
+from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import (ConfigParameters, ParameterFileError,
                                           params_files_from_argv)
 from flapping_flight.nodes.runner import run_node
@@ -264,7 +264,7 @@ class PolicyNode(Node):
         est = wire.estimate_fields(buf)
         self._run(self.session.on_odom(est))
         if self._diag.due(est.t):
-            self._diagnostics(est.t)
+            after_tick(self, self._diagnostics, est.t)
 
     def _on_controller(self, buf: bytes) -> None:
         try:
