@@ -48,6 +48,9 @@ class DemoConfig:
     shutdown_timeout: float = spec('s', 'wall time for the graph to stop', lo=1.0)
     stall_timeout: float = spec('s', 'wall time without sim-time progress before giving up',
                                 lo=1.0)
+    realtime_max_late_pct: float = spec(
+        '%', 'real time: the takeoff waits until the plant reports at most this share of late '
+        'commands over one of its diagnostics periods', lo=0.0, hi=100.0)
 
 
 def load_demo_config(name: str = DEMO_FILE) -> DemoConfig:
@@ -70,8 +73,8 @@ class _Client:
 
     def __init__(self, domain_id: int | None) -> None:
         from flapping_flight.control import TELEMETRY_LABELS
-        from flapping_flight.interfaces import (CONTROLLER_STATE, ESCAPE_TRIGGER, LAND,
-                                                qos_profile, TAKEOFF)
+        from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, ESCAPE_TRIGGER,
+                                                LAND, qos_profile, TAKEOFF)
         from flapping_flight.nodes.runner import BackgroundNode
         # Wall clock: the demo reads sim time from controller/state (no /clock at 500 Hz here).
         self.spun = BackgroundNode('demo_client', domain_id)
@@ -83,6 +86,10 @@ class _Client:
         self.node.create_subscription(CONTROLLER_STATE.msg_type, CONTROLLER_STATE.name,
                                       self._on_state, qos_profile(CONTROLLER_STATE.qos),
                                       raw=True)
+        #: sim_node's (ticks, late_commands) counters, one pair per /diagnostics report.
+        self.sim_counters: list[tuple[float, float]] = []
+        self.node.create_subscription(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
+                                      self._on_diagnostics, qos_profile(DIAGNOSTICS.qos))
         srv = TAKEOFF.srv_type
         self.clients = {s.name: self.node.create_client(srv, s.name)
                         for s in (TAKEOFF, LAND, ESCAPE_TRIGGER)}
@@ -91,6 +98,23 @@ class _Client:
     def _on_state(self, buf: bytes) -> None:
         self.state = wire.array_fields(buf)[1]
         self.state_wall = time.monotonic()
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name == 'sim_node':
+                values = {kv.key: kv.value for kv in status.values}
+                try:
+                    self.sim_counters.append((float(values['ticks']),
+                                              float(values['late_commands'])))
+                except (KeyError, ValueError):
+                    pass
+
+    def late_pct(self) -> float | None:
+        """Return the plant's late commands over its last diagnostics period [%], if known."""
+        if len(self.sim_counters) < 2:
+            return None
+        (ticks0, late0), (ticks1, late1) = self.sim_counters[-2:]
+        return 100.0 * (late1 - late0) / max(ticks1 - ticks0, 1.0)
 
     def value(self, label: str) -> float:
         """Return the newest controller/state value of `label` (NaN before the first)."""
@@ -150,6 +174,53 @@ def _wait(client: _Client, cfg: DemoConfig, what: str, done, sim_timeout: float)
             _say(f'  t={t:6.2f} s  mode={_mode_name(mode)}  z={client.value("z_f"):.3f} m')
 
 
+def _wait_keeping_up(client: _Client, cfg: DemoConfig, end: float,
+                     launcher: subprocess.Popen) -> None:
+    """Real time: wait until the graph answers the plant in time (its start-up is over).
+
+    While the graph's processes start (imports, the recorder's subscriptions, this client) the
+    two cores are short and the plant counts late commands; a takeoff then climbs on stale
+    commands, which tipped one randomized vehicle in five into FAILSAFE (measured). The robot
+    sits on the ground meanwhile, motors off.
+    """
+    shown = None
+    while True:
+        pct = client.late_pct()
+        if pct is not None and pct <= cfg.realtime_max_late_pct:
+            _say(f'real time: the graph keeps up ({pct:.1f} % late commands in the last second)')
+            return
+        if launcher.poll() is not None:
+            raise DemoError(f'the graph exited ({launcher.returncode}); see launch.log')
+        if time.monotonic() > end:
+            raise DemoError(f'real time: the plant still reported {pct} % late commands after '
+                            f'{cfg.startup_timeout:.0f} s (limit {cfg.realtime_max_late_pct} %); '
+                            'this machine is too busy for --realtime')
+        if pct is not None and pct != shown:
+            shown = pct
+            _say(f'real time: {pct:.1f} % late commands in the last second; waiting for the '
+                 f'graph to keep up (limit {cfg.realtime_max_late_pct} %)')
+        time.sleep(0.1)
+
+
+def _yaw_at_clip(client: _Client) -> bool:
+    """Return whether the controller's yaw command sits on its clip (the ARC output bound)."""
+    from flapping_flight.stack import load_stack_config
+    arc = load_stack_config().controller.arc
+    ds = client.value('delta_sigma')
+    return ds >= arc.output_upper[3] * 0.999 or ds <= arc.output_lower[3] * 0.999
+
+
+def _yaw_diagnosis(clipped: list[bool], seed: int) -> str:
+    """Explain a hover that never settled because the vehicle has no yaw authority left."""
+    if not clipped or sum(clipped) < 0.8 * len(clipped):
+        return ''
+    return (f'. The yaw command (delta_sigma) sat on its clip in {sum(clipped)} of '
+            f'{len(clipped)} checks: the randomized vehicle of seed {seed} has a yaw torque '
+            "offset beyond the wing drive's yaw authority and turns on the spot (in the "
+            'ROS-free loop too). Another --seed flies; the escape evaluation replaces the '
+            'vehicles that never reach a converged hover (8 of 100 at its seed 2000)')
+
+
 def _mode_name(value: float) -> str:
     from flapping_flight.control import Mode
     try:
@@ -180,8 +251,10 @@ def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
     try:
         client = _Client(args.domain_id)
         client.wait_services(cfg.startup_timeout)
-        _say('graph up; waiting for the estimators, then taking off')
         end = time.monotonic() + cfg.startup_timeout
+        if args.realtime:
+            _wait_keeping_up(client, cfg, end, launcher)
+        _say('graph up; waiting for the estimators, then taking off')
         while True:
             ok, message = client.call('takeoff')
             if ok:
@@ -200,14 +273,16 @@ def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
         # The policy arms only from a stable hover (its own check on the fused estimate);
         # while it refuses, keep hovering and ask again, as a user would.
         t_ask = client.sim_time
+        yaw_clipped = []
         while True:
             ok, message = client.call('escape/trigger')
             _say(f'escape/trigger: {message}')
             if ok:
                 break
+            yaw_clipped.append(_yaw_at_clip(client))
             if client.sim_time - t_ask > cfg.trigger_timeout:
                 raise DemoError(f'escape refused for {cfg.trigger_timeout:.1f} s of sim time: '
-                                f'{message}')
+                                f'{message}' + _yaw_diagnosis(yaw_clipped, args.seed))
             t_retry = client.sim_time
             _wait(client, cfg, 'hover before the trigger',
                   lambda: client.sim_time - t_retry >= cfg.trigger_retry, cfg.trigger_retry + 5.0)

@@ -14,3 +14,4 @@
       startup_timeout: 60.0       # s wall; graph up and estimators aligned
       shutdown_timeout: 20.0      # s wall; graph stopped and bag closed
       stall_timeout: 20.0         # s wall without sim-time progress
+      realtime_max_late_pct: 1.0  # %; --realtime takes off once the plant is this punctual

@@ -163,3 +163,36 @@ def test_nodes_of_one_process_share_one_clock_subscription() -> None:
         for n in nodes + [wall]:
             n.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
+def test_background_node_on_the_tick_executor_closes_cleanly_under_traffic() -> None:
+    """A BackgroundNode closed while a 1 kHz stream flows: no crash, its messages were taken.
+
+    Destroying a node under a TickExecutor still waiting on its handles crashed the process;
+    `close` joins the spinning thread first. Five rounds in one process.
+    """
+    from std_msgs.msg import Int32
+
+    from flapping_flight.nodes.executor import TickExecutor
+    from flapping_flight.nodes.runner import BackgroundNode
+    source = BackgroundNode('background_source')
+    pub = source.node.create_publisher(Int32, 'background_numbers', 10)
+    source.node.create_timer(0.001, lambda: pub.publish(Int32(data=1)))
+    source.start()
+    try:
+        for _ in range(5):
+            probe = BackgroundNode('background_probe')
+            assert isinstance(probe.executor, TickExecutor)
+            got = []
+            probe.node.create_subscription(Int32, 'background_numbers',
+                                           lambda m: got.append(m.data), 10)
+            probe.start()
+            end = time.monotonic() + WAIT
+            while len(got) < 20:
+                assert time.monotonic() < end, 'no messages'
+                time.sleep(0.01)
+            probe.close()
+            assert probe.error is None
+    finally:
+        source.close()

@@ -29,6 +29,7 @@ the subscriptions it serves out of the wait set while they have no publisher els
 from __future__ import annotations
 
 import inspect
+import threading
 import time
 from typing import Any
 
@@ -107,6 +108,9 @@ class TickExecutor(SingleThreadedExecutor):
         #: The container's in-process routes (`flapping_flight.nodes.intra`), run after each
         #: callback; None: every message goes through DDS.
         self.intra: Any = None
+        # Held by spin_once: its wait set holds raw handles (the guards' too), which must not
+        # be destroyed under it (`shutdown` from another thread waits for it).
+        self._spinning = threading.RLock()
 
     def spin(self) -> None:
         """Execute callbacks until shutdown, re-checking it at least every ``SHUTDOWN_CHECK``.
@@ -118,8 +122,30 @@ class TickExecutor(SingleThreadedExecutor):
         while self._context.ok() and not self._is_shutdown:
             self.spin_once(timeout_sec=SHUTDOWN_CHECK)
 
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        """Stop; wait for a `spin_once` in another thread to leave its wait; clean up.
+
+        rclpy's shutdown destroys the executor's guard conditions at once, while a spinning
+        thread may still wait on them: in the TickExecutor's own wait set that crashed the
+        process (a BackgroundNode closed under a 1 kHz stream).
+        """
+        with self._shutdown_lock:
+            if not self._is_shutdown:
+                self._is_shutdown = True
+                if self._guard is not None:
+                    self._guard.trigger()
+        wait = 5.0 if timeout_sec is None or timeout_sec < 0 else timeout_sec
+        if self._spinning.acquire(timeout=wait):
+            self._spinning.release()
+        return super().shutdown(timeout_sec)
+
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Wait for work once; run every ready callback (the base runs tasks and guards)."""
+        with self._spinning:
+            if not self._is_shutdown:
+                self._spin_once(timeout_sec)
+
+    def _spin_once(self, timeout_sec: float | None) -> None:
         nodes = self.get_nodes()
         intra = self.intra
         if intra is not None:

@@ -170,18 +170,21 @@ def share_clock(nodes: Sequence[Any]) -> int:
 
 
 class BackgroundNode:
-    """An rclpy node on a context of its own, spun by a SingleThreadedExecutor in a daemon thread.
+    """An rclpy node on a context of its own, spun by `make_executor`'s executor in a thread.
 
     For the client side of a graph (the demo, ``escape-graph``, tests): create the node's
-    subscriptions and clients on `node`, then `start`; `close` stops and joins. A callback that
-    raises while the context is live ends the spin and is kept in `error`.
+    subscriptions and clients on `node`, then `start`; `close` stops the executor, joins its
+    thread and only then destroys the node (destroying it under a waiting TickExecutor
+    crashed the process). A callback that raises while the context is live ends the spin and
+    is kept in `error`. The executor is the graph's (TickExecutor): rclpy's
+    SingleThreadedExecutor spent about 0.4 ms of CPU on each of the demo's 500 Hz
+    controller/state messages, a fifth of a core the real-time graph needs.
     """
 
     def __init__(self, name: str, domain_id: int | None = None, sim_time: bool = False) -> None:
         import threading
 
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         self._rclpy = rclpy
         self.context = rclpy.Context()
@@ -189,7 +192,7 @@ class BackgroundNode:
         overrides = [Parameter('use_sim_time', value=True)] if sim_time else []
         self.node = rclpy.create_node(name, context=self.context,
                                       parameter_overrides=overrides)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(context=self.context)
         self.executor.add_node(self.node)
         self.error: Exception | None = None
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -210,8 +213,9 @@ class BackgroundNode:
                 self.error = exc
 
     def close(self, timeout: float = 2.0) -> None:
-        """Stop the executor, destroy the node, shut the context down and join the thread."""
+        """Stop the executor, join the thread, destroy the node and shut the context down."""
         self.executor.shutdown(timeout_sec=timeout)
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
