@@ -5,7 +5,9 @@ MuJoCo plant in real time; at real-time priority when this process may grant it,
 is a microcontroller of its own), hardware_bridge_node (run in this process, on its own executor
 thread), and a stand-in controller (this script with ``--stand-in``) that subscribes
 ``imu/data_raw`` and answers every second sample with a stamped ``wingbeat_cmd``, as the
-stack's 500 Hz controller does.
+stack's 500 Hz controller does. Both spin the graph's executor (`runner.make_executor`, the
+TickExecutor) and take and publish their 500 Hz-1 kHz messages as bytes (`wire`), as the
+graph's nodes do.
 
 ``link_rtt_p99_ms``: 99th percentile of the round trip from the bridge sending a command to the
 robot's echo of it arriving back at the bridge (SET_ACTUATOR_CONTROL_TARGET out,
@@ -42,26 +44,27 @@ EMULATOR_RT = 10         # SCHED_FIFO priority of the emulator when permitted (t
 def stand_in(duration: float) -> None:
     """Run the stand-in controller for `duration` s after its first sample; print JSON."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     from flapping_flight.interfaces import IMU_RAW, qos_profile, WINGBEAT_CMD
-    from flapping_flight.nodes import convert
+    from flapping_flight.nodes import wire
+    from flapping_flight.nodes.runner import make_executor
     rclpy.init()
     node = rclpy.create_node('bench_stand_in_controller')
     pub = node.create_publisher(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name,
                                 qos_profile(WINGBEAT_CMD.qos))
     arrivals: list[float] = []
 
-    def on_imu(msg) -> None:
-        if not math.isfinite(msg.angular_velocity.x):
+    def on_imu(buf: bytes) -> None:
+        sample = wire.imu_sample(buf)
+        if not math.isfinite(sample.gyro[0]):
             return
         arrivals.append(time.monotonic())
         if len(arrivals) % 2 == 0:
-            pub.publish(convert.command_msg([0.0, 0.0, 0.0, 0.0],
-                                            convert.from_stamp(msg.header.stamp)))
+            pub.publish(wire.command((0.0, 0.0, 0.0, 0.0), sample.t))
 
-    node.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, on_imu, qos_profile(IMU_RAW.qos))
-    executor = SingleThreadedExecutor()
+    node.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, on_imu, qos_profile(IMU_RAW.qos),
+                             raw=True)
+    executor = make_executor()
     executor.add_node(node)
     end = time.monotonic() + WAIT_S + duration
     while time.monotonic() < end and (not arrivals or arrivals[-1] - arrivals[0] < duration):
@@ -94,9 +97,9 @@ def main() -> None:
     controller = subprocess.Popen([sys.executable, __file__, '--stand-in', str(total)],
                                   stdout=subprocess.PIPE, text=True)
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from flapping_flight.nodes.runner import make_executor
     from sim_node.nodes.hardware_bridge_node import HardwareBridgeNode
     rclpy.init()
     # Every command is forwarded (age limit 1 s) so the round trip is the link's; the ages the
@@ -112,7 +115,7 @@ def main() -> None:
         return command(cmd, stamp, mono_ns, ros_ns)
 
     bridge.core.command = timed_command
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(bridge)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
