@@ -24,6 +24,10 @@ hardware_bridge_node:
       link_timeout: 0.04            # s, 40 IMU periods
       max_command_age: 0.02         # s, wingbeat_cmd stamp older than 10 command periods: rejected
       clock_drift_tolerance: 1.0e-3 # s/s, IMU stamp offset creep; 10x a +-100 ppm crystal pair
+      # A robot clock step: 50 arrivals in a row (50 ms at 1 kHz, longer than any host stall's
+      # burst seen here) all over 5 ms later than the offset; the arrival jitter is 0.1-2 ms.
+      clock_step: 5.0e-3            # s
+      clock_step_samples: 50        # samples
       ack_timeout: 0.03             # s, arm/disarm ACK wait (blocks commands): < 50 ms watchdog
       diagnostics_period: 1.0       # s, link health on /diagnostics (ARCHITECTURE.md 3: 1 Hz)
 

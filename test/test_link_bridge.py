@@ -65,6 +65,27 @@ def test_clock_map_keeps_the_robot_intervals_and_follows_crystal_drift():
         assert np.median(dt) == pytest.approx(IMU_US * 1e-6, rel=2e-3)
 
 
+def test_clock_map_follows_a_robot_clock_step_but_not_a_host_stall():
+    cmap = ClockMap(CFG.clock_drift_tolerance, CFG.clock_step, CFG.clock_step_samples)
+    delay = 300_000                                          # ns, steady transit delay
+    step = 26_000_000                                        # a 26 ms emulator stall
+    n = 3000
+    robot_us = np.arange(n) * IMU_US
+    arrival = EPOCH_NS + robot_us * 1000 + delay
+    arrival[1500:] += step                                   # the robot clock fell behind
+    # A host stall before it: 30 samples delivered late in one burst, then on time again.
+    burst = slice(700, 730)
+    arrival[burst] = arrival[729] + 30_000_000
+    stamps = np.array([cmap.update(int(r), int(a)) for r, a in zip(robot_us, arrival)])
+    assert cmap.steps == 1
+    lag = (arrival - stamps) * 1e-6                          # ms: arrival minus stamp
+    assert np.all(lag[750:1500] < 0.4)                       # the burst stepped nothing
+    steps_at = 1500 + CFG.clock_step_samples
+    assert np.all(lag[steps_at:] < 0.4), lag[steps_at:].max()  # re-anchored at once
+    assert np.all(np.diff(stamps[steps_at:]) == IMU_US * 1000)
+    assert CFG.clock_step_samples * IMU_US * 1e-6 < 0.1      # within 0.1 s of the step
+
+
 def test_imu_frames_become_samples_stamped_on_the_graph_clock():
     bridge, enc = LinkBridge(CFG, PARAMS.link, PARAMS.scale), _robot()
     assert bridge.state == LinkState.WAITING

@@ -16,13 +16,18 @@ Rules
 - IMU stamps: a HIGHRES_IMU sample taken at robot time ``tau`` is stamped ``tau + offset`` on
   the graph clock, where ``offset`` is the lower envelope of ``arrival - tau`` (the smallest
   transit delay seen), allowed to creep up by ``clock_drift_tolerance`` per second so a slow
-  robot crystal is followed (`ClockMap`). Samples that arrive together are stamped with the
-  offset after all of them, so a stamp is never later than its arrival and the robot's
-  sampling intervals are kept. A sample whose robot stamp is not after the previous one is
-  dropped as out of order, unless the robot clock stepped back by more than ``link_timeout``
-  (a restarted robot), which restarts the map. With a monotonic graph clock the stamps only
-  increase; a sample whose stamp would not be after the previous one (the system clock
-  stepped back) is dropped and counted, so the graph never sees a stamp go back.
+  robot crystal is followed (`ClockMap`). When every arrival for ``clock_step_samples`` samples
+  in a row is more than ``clock_step`` later than the map says, the robot clock has stepped
+  back against the graph clock (a stalled emulator pauses its clock, a slipping plant):
+  the offset jumps to the smallest of those delays, counted in ``clock_steps``. Creeping
+  at the drift tolerance instead, a 26 ms step (measured: one emulator stall at start-up) kept
+  every command stale for tens of seconds. Samples that arrive together are stamped with the
+  offset after all of them, so a stamp is never later than its arrival and the robot's sampling
+  intervals are kept. A sample whose robot stamp is not after the previous one is dropped as
+  out of order, unless the robot clock stepped back by more than ``link_timeout`` (a restarted
+  robot), which restarts the map. With a monotonic graph clock the stamps only increase; a
+  sample whose stamp would not be after the previous one (the system clock stepped back) is
+  dropped and counted, so the graph never sees a stamp go back.
 - Link state: WAITING until the first good frame, UP while frames keep coming, LOST when
   nothing was heard for ``link_timeout``; it is UP again at the next good frame (the clock map
   restarts, the robot may have rebooted).
@@ -47,13 +52,14 @@ Rules
 Health (`LinkBridge.health`, published on /diagnostics): over the window since the last report
 ``imu_rate_hz``, ``mag_rate_hz`` (samples delivered), ``rtt_mean_ms``, ``rtt_p99_ms``,
 ``rtt_max_ms``, ``latency_ms`` (half the mean round trip), ``echoes_in_window`` and
-``stamp_lag_max_ms`` (the most a sample arrived after its stamp: delay above the smallest);
-now ``link``, ``robot_state`` (from its HEARTBEAT) and ``last_heard_age_ms``; cumulative
-``crc_errors``, ``bad_frames``, ``junk_bytes`` (parser), ``dropped_frames`` (gaps in the robot's
-sequence numbers), ``frames``, ``imu_samples``, ``imu_out_of_order``, ``imu_stamp_backsteps``,
-``imu_missing_samples``, ``foreign_frames``, ``link_losses`` and the commands forwarded and
-rejected by reason. Level ERROR while the link is lost; WARN while waiting for the robot,
-while it is in FAILSAFE, or when the window saw bad frames or rejected commands.
+``stamp_lag_max_ms`` (the most a sample arrived after its stamp: delay above the smallest); now
+``link``, ``robot_state`` (from its HEARTBEAT) and ``last_heard_age_ms``; cumulative
+``crc_errors``, ``bad_frames``, ``junk_bytes`` (parser), ``dropped_frames`` (gaps in the
+robot's sequence numbers), ``frames``, ``imu_samples``, ``imu_out_of_order``,
+``imu_stamp_backsteps``, ``imu_missing_samples``, ``imu_clock_steps``, ``foreign_frames``,
+``link_losses`` and the commands forwarded and rejected by reason. Level ERROR while the link
+is lost; WARN while waiting for the robot, while it is in FAILSAFE, or when the window saw bad
+frames or rejected commands.
 """
 
 from __future__ import annotations
@@ -95,6 +101,10 @@ class BridgeLinkConfig:
                                   'the node clock by more is rejected', lo=1.0e-3, hi=1.0)
     clock_drift_tolerance: float = spec(unit='s/s', doc='rate at which the IMU stamp offset '
                                         'may creep up', lo=0.0, hi=0.1)
+    clock_step: float = spec(unit='s', doc='arrivals later than the IMU stamp offset by more, '
+                             'clock_step_samples in a row, step the offset', lo=1.0e-4, hi=1.0)
+    clock_step_samples: int = spec(unit='samples', doc='consecutive late arrivals that make a '
+                                   'robot clock step', lo=2, hi=100000)
     ack_timeout: float = spec(unit='s', doc='wait for the COMMAND_ACK of an arm or disarm '
                               'request', lo=1.0e-3, hi=1.0)
     diagnostics_period: float = spec(unit='s', doc='period of the link health report',
@@ -108,17 +118,27 @@ class ClockMap:
     ----------
     drift_tolerance
         Rate [s/s] at which the offset may creep up between samples (crystal drift).
+    step, step_samples
+        A robot clock step: `step_samples` arrivals in a row later than the offset by more
+        than `step` [s] move the offset to the smallest of their delays (`steps` counts them).
 
     """
 
-    def __init__(self, drift_tolerance: float) -> None:
+    def __init__(self, drift_tolerance: float, step: float = math.inf,
+                 step_samples: int = 1) -> None:
         self.drift_tolerance = drift_tolerance
+        self.step_ns = step * 1e9
+        self.step_samples = step_samples
         self.offset_ns: int | None = None
+        self.steps = 0
         self._at_ns = 0
+        self._late_run = 0
+        self._late_min = 0
 
     def reset(self) -> None:
         """Forget the offset (a new robot clock)."""
         self.offset_ns = None
+        self._late_run = 0
 
     def update(self, robot_usec: int, arrival_ns: int) -> int:
         """Take a sample stamped `robot_usec` arriving at `arrival_ns`; return its stamp [ns]."""
@@ -129,6 +149,16 @@ class ClockMap:
             elapsed = max(0, arrival_ns - self._at_ns)
             crept = self.offset_ns + int(self.drift_tolerance * elapsed)
             ref = min(crept, delay)
+            late = delay - ref
+            if late > self.step_ns:
+                self._late_min = late if self._late_run == 0 else min(self._late_min, late)
+                self._late_run += 1
+                if self._late_run >= self.step_samples:
+                    ref += self._late_min
+                    self.steps += 1
+                    self._late_run = 0
+            else:
+                self._late_run = 0
         self.offset_ns = ref
         self._at_ns = arrival_ns
         return robot_usec * 1000 + ref
@@ -144,6 +174,7 @@ class BridgeCounters:
     imu_out_of_order: int = 0
     missing_samples: int = 0  # NaN samples delivered while the link was lost
     stamp_backsteps: int = 0  # samples dropped: their stamp would go back (clock step)
+    clock_steps: int = 0      # robot clock steps back the IMU stamps followed (`ClockMap`)
     robot_restarts: int = 0
     heartbeats_in: int = 0
     heartbeats_out: int = 0
@@ -197,7 +228,8 @@ class LinkBridge:
         self.link = link
         self.encoder = Encoder.for_bridge(link, scale)
         self.parser = StreamParser(scale)
-        self.clock_map = ClockMap(config.clock_drift_tolerance)
+        self.clock_map = ClockMap(config.clock_drift_tolerance, config.clock_step,
+                                  config.clock_step_samples)
         self.counters = BridgeCounters()
         self.state = LinkState.WAITING
         self.robot_state: FirmwareState | None = None
@@ -222,6 +254,8 @@ class LinkBridge:
         """Apply new settings (the url takes effect only when the transport is reopened)."""
         self.config = config
         self.clock_map.drift_tolerance = config.clock_drift_tolerance
+        self.clock_map.step_ns = config.clock_step * 1e9
+        self.clock_map.step_samples = config.clock_step_samples
 
     # --------------------------------------------------------------------------- receive
     def receive(self, data: bytes, mono_ns: int, ros_ns: int) -> Received:
@@ -282,7 +316,14 @@ class LinkBridge:
             if self._spacing_ns is None or gap < self._spacing_ns:
                 self._spacing_ns = gap
         self._last_robot_usec = rec.time_usec
+        offset = self.clock_map.offset_ns
+        steps = self.clock_map.steps
         self.clock_map.update(rec.time_usec, ros_ns)
+        if self.clock_map.steps != steps:
+            c.clock_steps += 1
+            out.events.append(f'robot clock stepped back by '
+                              f'{(self.clock_map.offset_ns - offset) * 1e-6:.1f} ms against the '
+                              'graph clock: IMU stamps re-anchored')
         batch.append(rec)
 
     def _stamp(self, batch: list[ImuReport], ros_ns: int, out: Received) -> None:
@@ -445,6 +486,7 @@ class LinkBridge:
             'imu_samples': c.imu_samples,
             'imu_out_of_order': c.imu_out_of_order,
             'imu_stamp_backsteps': c.stamp_backsteps,
+            'imu_clock_steps': c.clock_steps,
             'imu_missing_samples': c.missing_samples,
             'foreign_frames': c.foreign,
             'link_losses': c.link_losses,

@@ -37,7 +37,8 @@ publishing motors-off commands) and is the only way out of the robot's failsafe.
 
 Parameters: ``link.*`` (params/hardware.yaml ``/**`` section: MAVLink ids, heartbeat period)
 and ``bridge.*`` (``hardware_bridge_node.bridge``: url, link_timeout, max_command_age,
-clock_drift_tolerance, ack_timeout, diagnostics_period), declared with types, ranges and units
+clock_drift_tolerance, clock_step, clock_step_samples, ack_timeout, diagnostics_period), declared
+with types, ranges and units
 and checked at runtime (a new url applies at the next start). The command scale on the wire is
 not a parameter: both ends derive it from params/sim.yaml ``sim.command``.
 
