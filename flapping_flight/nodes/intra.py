@@ -8,16 +8,16 @@ a loopback delivery plus a wake-up of the process's executor; measured here that
 over inside the process; rclpy has no such path, so this module is one.
 
 What it does: a publisher of a topic that a subscription of a node in the same process takes
-gets a ``publish`` that still publishes over DDS (the recorder, the bridge, any other process see
-every message as before) and also queues the same bytes for each local subscription; the
-executor (`TickExecutor`) runs the queue right after the callback that published, so the chain
-of one tick runs through in one wake-up. Every local subscription gets each message once, in
-publication order, exactly as through DDS, only sooner; a message object published on a routed
-topic is serialized once (DDS carries those bytes) and a message subscription gets it
+gets a ``publish`` that still publishes over DDS at once (the recorder, the bridge, any other
+process see every message as before) and also queues the same bytes for each local subscription;
+the executor (`TickExecutor`) runs the queue right after the callback that published, so the
+chain of one tick runs through in one wake-up. Every local subscription gets each message once,
+in publication order, exactly as through DDS, only sooner; a message object published on a
+routed topic is serialized once (DDS carries those bytes) and a message subscription gets it
 deserialized. All of a topic's local subscriptions are routed, message ones too, so the order
-across topics between two nodes of the process is kept (the policy's setpoint jump and its
-first residual reach the controller in the order it published them). Work a node hands to
-`later` (its diagnostics, `flapping_flight.nodes.diagnostics.after_tick`) runs after that.
+across topics between two nodes of the process is kept (the policy's setpoint jump and its first
+residual reach the controller in the order it published them). Work a node hands to `later` (its
+diagnostics, `flapping_flight.nodes.diagnostics.after_tick`) runs after that.
 
 The DDS subscriptions stay (``ros2 node info`` and the graph look as before), but while every
 publisher of a routed topic is in this process they are left out of the executor's wait set
@@ -46,7 +46,7 @@ CHECK_PERIOD = 1.0  # s wall between two looks at the graph for publishers in ot
 
 
 class _Inbox:
-    """One local raw subscription: its callback, and the in-process messages DDS has to bring."""
+    """One local subscription: its callback, and the in-process messages DDS has to bring."""
 
     __slots__ = ('callback', 'with_info', 'pending', 'order', 'duplicates')
 
@@ -85,7 +85,6 @@ class IntraProcess:
     def __init__(self, nodes: list[Any]) -> None:
         self._nodes = list(nodes)
         self._queue: deque[tuple[_Inbox, bytes]] = deque()
-        self._deferred: list[tuple[Callable, Any]] = []
         self._local_publishers: dict[str, int] = {}
         self._later: list[tuple[Callable, tuple]] = []
         for node in self._nodes:
@@ -126,28 +125,20 @@ class IntraProcess:
         publish_dds = pub.publish
         queue = self._queue
 
-        deferred = self._deferred
-
         def publish(msg: Any) -> None:
             # DDS carries these very bytes, so their copies are known by them.
             buf = msg if isinstance(msg, bytes) else _serialize(msg)
             for inbox in inboxes:
                 inbox.remember(buf)
                 queue.append((inbox, buf))
-            deferred.append((publish_dds, buf))
+            publish_dds(buf)
 
         pub.publish = publish
 
     def drain(self) -> None:
-        """Deliver the queued messages in-process, in order; publish them; then run `later`.
-
-        The DDS publication of a routed message waits until the in-process chain it started
-        has run through (one publish to another process costs tens of microseconds, measured),
-        so the tick's command goes out before the stack's intermediate messages do; each
-        topic's messages still go out in order, and before the next wake-up.
-        """
-        queue, deferred, work = self._queue, self._deferred, self._later
-        while queue or deferred or work:
+        """Deliver the queued messages in-process, in publication order; then run `later`."""
+        queue, work = self._queue, self._later
+        while queue or work:
             while queue:
                 inbox, buf = queue.popleft()
                 if inbox.with_info:
@@ -157,15 +148,12 @@ class IntraProcess:
                                          'reception_sequence_number': 0})
                 else:
                     inbox.callback(buf)
-            while deferred:
-                publish_dds, msg = deferred.pop(0)
-                publish_dds(msg)
             if work:
                 fn, args = work.pop(0)
                 fn(*args)
 
     def later(self, work: Callable[..., Any], *args: Any) -> None:
-        """Run ``work(*args)`` at the end of the current `drain`, after the deferred publishes."""
+        """Run ``work(*args)`` at the end of the current `drain`, after the deliveries."""
         self._later.append((work, args))
 
     def check(self, now: float | None = None, force: bool = False) -> list[str]:
