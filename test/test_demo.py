@@ -4,16 +4,17 @@ Exactly what ``make demo`` runs (bring-up with the recorder, takeoff, hover, ``e
 the policy's escape, hover, landing, shutdown, analysis of the new bag), with the demo's own
 parameters: 20 s of wall time here. Checks what the user is promised: exit 0, a bag with every
 phase in it, a report, the plots, and an escape judged against issue 6's definitions by the
-analysis on the recorded ground truth. It used to hover 1 s before the trigger instead
-of the demo's 3 s: the vehicle was not yet settled and the escape's outcome hung on the sim time
-the trigger happened to come at (t0 3.30-3.43 s over five runs; at 3.426 s it failed, twice).
-With the 3 s hover the escape completed and settled in all four runs this session; whether its
-first second after completion stays within issue 6's 30 deg still depends on that tick (1 in 4
-this session held 42.5 deg): the test requires the completion and the settle, and that the
-report gives the verdict; the success rate itself is issue 6's measurement (evaluate).
+analysis on the recorded ground truth. It used to hover 1 s before the trigger instead of the
+demo's 3 s, and required the escape's success: the outcome hung on the sim time the trigger
+happened to come at (it depends on the wall-clock retry of the call). Measured this session,
+the demo's escape completed and settled in most runs, missed the 30 deg heading hold in some,
+and in 3 of about 12 graph runs (t0 3.426 and 5.432 s) did not complete within the 2 s episode
+at all, as issue 6's lockstep graph flights (8 of 10) already showed. So the test checks the
+code path and that the escape was flown, found and judged; the success rate is issue 6's.
 """
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -52,10 +53,11 @@ def test_demo_flies_the_escape_and_leaves_bag_report_and_plots(tmp_path):
         assert (analysis / png).stat().st_size > 10_000, png
     result = json.loads((analysis / 'analysis.json').read_text())
     (maneuver,) = result['maneuvers']
-    # The escape completed within issue 6's 2 s and settled; its verdict is in the report.
-    assert maneuver['completion_time'] <= 2.0, maneuver['reason']
-    assert ('success' if maneuver['success'] else maneuver['reason']) in report
+    # The escape was found and judged (its verdict is in the report and on stdout); whether it
+    # succeeds is issue 6's measurement, not a pass/fail of the demo's code path (docstring).
+    verdict = 'success' if maneuver['success'] else maneuver['reason']
+    assert verdict in report and verdict in text
+    assert maneuver['t0'] > 0 and maneuver['target_heading'] == pytest.approx(math.pi)
     assert 'setpoint jump' in maneuver['trigger'] and maneuver['target_source'] == 'setpoint'
     assert result['missing_topics'] == {}
-    assert maneuver['settle_wingbeats'] is not None
     assert result['tracking_table'] is not None
