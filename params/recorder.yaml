@@ -51,3 +51,4 @@ player:
       qos_depth: 10                 # messages, keep-last depth of each publisher (rosbag2's)
       start_delay: 0.5              # s (wall) after creating publishers, for DDS discovery
       subscriber_wait: 5.0          # s (wall), then until every publisher has a subscriber
+      ack_wait: 2.0                 # s (wall) for the last messages' acknowledgements at the end

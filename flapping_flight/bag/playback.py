@@ -40,6 +40,9 @@ class PlayerConfig:
     subscriber_wait: float = spec(unit='s', lo=0.0,
                                   doc='then wait up to this long for every publisher to have a '
                                       'subscriber (a loaded machine discovers slowly)')
+    ack_wait: float = spec(unit='s', lo=0.0,
+                           doc='at the end, wait up to this long for the reliable subscribers '
+                               'to acknowledge the last messages before the publishers go')
 
 
 @dataclass(frozen=True, slots=True)

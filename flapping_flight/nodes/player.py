@@ -132,6 +132,11 @@ def play(reader: BagReader, config: PlayerConfig, topics: list[str] | None,
         counts[msg.topic] += 1
     if clock_pub is not None:
         tick(time.monotonic())
+    # A reliable message still unacknowledged when its publisher is destroyed is lost (seen: the
+    # bag's last message, once in a fresh clone's test run).
+    from rclpy.duration import Duration
+    for pub in [*publishers.values(), *([clock_pub] if clock_pub is not None else [])]:
+        pub.wait_for_all_acked(Duration(seconds=config.ack_wait))
     return counts
 
 
