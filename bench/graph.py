@@ -21,11 +21,12 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    messages ``RTF_SIM_S`` sim seconds apart: the sim time is their stamp (the plant's time when
    published, as on /clock), the wall time is time.monotonic() at their reception here.
    ``graph_tick_over_bare_roundtrip`` = wall time per 2 ms tick (tick / RTF) over the bare
-   round-trip median. Pipelined lockstep keeps two ticks in flight on the four-hop ring
-   sim -> marg -> position -> controller -> sim, so its ideal per-tick cost is two hops, one bare
-   round trip: 1.0 means the graph ticks as fast as rclpy's wake-ups allow; above that is the
-   nodes' work, the other messages of a tick (the plant publishes about nine, /clock reaches
-   every sim-time node) and the contention of six processes for two cores.
+   round-trip median. The ring is sim -> flight-stack container -> sim: two DDS hops, one bare
+   round trip, with the stack's three hops in-process inside it (pipelined by one tick, the
+   plant integrates while the stack computes): 1.0 means a tick costs what rclpy's wake-ups
+   cost; above that is the nodes' work, the other messages of a tick (the plant publishes
+   about nine) and the contention of the plant, the container and this observer for two
+   cores.
 3. IMU to command latency in lockstep, in the same hover, right after the RTF window, over
    ``LATENCY_SIM_S`` sim seconds. How the graph stamps: plant tick k integrates [t_k, t_k+1) and
    then publishes its magnetometer and mocap samples, /clock t_k+1 and, last of what the stack

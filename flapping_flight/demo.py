@@ -202,23 +202,33 @@ def _wait_keeping_up(client: _Client, cfg: DemoConfig, end: float,
         time.sleep(0.1)
 
 
-def _yaw_at_clip(client: _Client) -> bool:
-    """Return whether the controller's yaw command sits on its clip (the ARC output bound)."""
+#: A yaw command within this fraction of its bound counts as on the clip.
+CLIP_FRACTION = 0.999
+#: Share of the trigger checks with the yaw command on its clip that explains a refused hover.
+CLIPPED_SHARE = 0.8
+
+
+def _yaw_bounds() -> tuple[float, float]:
+    """Return the controller's delta_sigma output bounds (params/stack.yaml, ARC clip)."""
     from flapping_flight.stack import load_stack_config
     arc = load_stack_config().controller.arc
+    return arc.output_lower[3], arc.output_upper[3]
+
+
+def _yaw_at_clip(client: _Client, bounds: tuple[float, float]) -> bool:
+    """Return whether the controller's yaw command sits on one of its `bounds`."""
     ds = client.value('delta_sigma')
-    return ds >= arc.output_upper[3] * 0.999 or ds <= arc.output_lower[3] * 0.999
+    return ds >= bounds[1] * CLIP_FRACTION or ds <= bounds[0] * CLIP_FRACTION
 
 
 def _yaw_diagnosis(clipped: list[bool], seed: int) -> str:
     """Explain a hover that never settled because the vehicle has no yaw authority left."""
-    if not clipped or sum(clipped) < 0.8 * len(clipped):
+    if not clipped or sum(clipped) < CLIPPED_SHARE * len(clipped):
         return ''
     return (f'. The yaw command (delta_sigma) sat on its clip in {sum(clipped)} of '
             f'{len(clipped)} checks: the randomized vehicle of seed {seed} has a yaw torque '
             "offset beyond the wing drive's yaw authority and turns on the spot (in the "
-            'ROS-free loop too). Another --seed flies; the escape evaluation replaces the '
-            'vehicles that never reach a converged hover (8 of 100 at its seed 2000)')
+            'ROS-free loop too); another --seed flies')
 
 
 def _mode_name(value: float) -> str:
@@ -273,13 +283,13 @@ def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
         # The policy arms only from a stable hover (its own check on the fused estimate);
         # while it refuses, keep hovering and ask again, as a user would.
         t_ask = client.sim_time
-        yaw_clipped = []
+        yaw_clipped, yaw_bounds = [], _yaw_bounds()
         while True:
             ok, message = client.call('escape/trigger')
             _say(f'escape/trigger: {message}')
             if ok:
                 break
-            yaw_clipped.append(_yaw_at_clip(client))
+            yaw_clipped.append(_yaw_at_clip(client, yaw_bounds))
             if client.sim_time - t_ask > cfg.trigger_timeout:
                 raise DemoError(f'escape refused for {cfg.trigger_timeout:.1f} s of sim time: '
                                 f'{message}' + _yaw_diagnosis(yaw_clipped, args.seed))

@@ -163,7 +163,9 @@ def test_a_publisher_in_another_process_is_heard_and_nothing_is_doubled(graph) -
     other.nodes[0].destroy_publisher(remote)
     _spin_until(proc.executor, lambda: intra.check(force=True) or not intra.external[f'/{TOPIC}'])
     assert intra.muted
-    assert intra_module.REMEMBERED >= 10  # a muted subscription's queue (depth 10) is covered
+    # A muted subscription's queue is covered: every copy it may hold is still remembered.
+    from flapping_flight.interfaces import qos_profile, RELIABLE, SENSOR
+    assert intra_module.REMEMBERED >= max(qos_profile(q).depth for q in (SENSOR, RELIABLE))
 
 
 @pytest.mark.ros

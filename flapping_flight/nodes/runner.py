@@ -96,8 +96,6 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         try:
             _spin(executor)
         finally:
-            if intra is not None:
-                intra.drain()  # nothing published is held back
             executor.shutdown()
     except ParameterFileError as exc:
         sys.stderr.write(f'{exc}\n')
@@ -121,7 +119,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
 
 
 def route_in_process(nodes: Sequence[Any], executor: Any) -> Any:
-    """Give several nodes on a TickExecutor in-process delivery of their raw topics.
+    """Give several nodes on a TickExecutor in-process delivery of the topics they share.
 
     Returns the `flapping_flight.nodes.intra.IntraProcess` installed on the executor, or None:
     one node, another executor, or ``$FLAPPING_FLIGHT_INTRA_PROCESS=off``.

@@ -156,9 +156,13 @@ class SimNode(Node):
         with self._lock:
             tick = int(round((stamp - self._time_offset) / self.period))
             if self._node.value.mode == 'realtime':
-                self.commands[tick] = (cmd, stamp)
-                for old in [k for k in self.commands if k < tick - REALTIME_KEPT]:
-                    del self.commands[old]
+                commands = self.commands
+                commands[tick] = (cmd, stamp)
+                # Oldest first (insertion order): drop what fell out of the kept window.
+                oldest = next(iter(commands))
+                while oldest < tick - REALTIME_KEPT:
+                    del commands[oldest]
+                    oldest = next(iter(commands))
                 return
             self.commands[tick] = cmd
             if self.command_lost:
@@ -326,9 +330,8 @@ class SimNode(Node):
         usable = [k for k in self.commands if k < need]
         if not usable:
             return self.last_cmd, -1.0, False
-        k = max(usable)
-        cmd, stamp = self.commands[k]
-        return cmd, stamp, k < need
+        cmd, stamp = self.commands[max(usable)]
+        return cmd, stamp, True
 
     def _loss_command(self) -> np.ndarray:
         return self.last_cmd.copy() if self._node.value.command_loss == 'hold' else np.zeros(4)
