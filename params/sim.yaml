@@ -48,6 +48,13 @@
         # 'physical': specific force R_WB^T (a - g) at the IMU (a real IMU);
         # 'flappy': gravity-free body-frame acceleration (the authors' simulator, MODEL.md 6.1).
         accel_model: physical
+        # 'mean': each gyro and accelerometer sample is the mean of the 10 plant substeps of
+        # its period, the oversample-and-decimate filter of a MEMS IMU; its nulls at 1, 2, ...
+        # kHz are the frequencies that alias to DC. 'none' point-samples the substep (the
+        # authors' simulator): the wingbeat's wing-stop impulses then alias into the 0-5 Hz
+        # band, 0.7-1 m/s^2 of slowly wandering accelerometer error in hover, and a 0.5 s
+        # mocap dropout dead-reckoned 75-130 mm off (10-15 mm with 'mean').
+        anti_alias: mean
       mag:
         period_substeps: 10         # 1 kHz
         field_world: [2.0e-5, 0.0, -4.8e-5]  # T, Earth field in W (x north, z up)

@@ -50,6 +50,9 @@ position_fusion_node:
       # plant (input minus the true tick-mean acceleration, Welch PSD, 2-100 Hz): 0.12-0.25,
       # 0.10-0.23, 0.34-0.38 m/s^2/sqrt(Hz). With 0.02 the filter was ~15x over-confident: the
       # innovation gate rejected most captures and re-locked (hover z error 51 mm RMS).
+      # (Measured on point samples of the plant, before sim.yaml imu.anti_alias 'mean'; the
+      # decimated samples take the aliased wander out of the 0-5 Hz band the filter integrates,
+      # and these densities stay a safe upper bound.)
       accel_noise_density: [0.25, 0.2, 0.4]     # m/s^2/sqrt(Hz); measured (above)
       bias_random_walk: [0.1, 0.1, 0.05]        # m/s^2/sqrt(s); tilt leak g*dtheta moves in x, y
       mocap_position_std: 1.0e-4      # m; VICON, MODEL.md 6.2

@@ -34,12 +34,11 @@ def hovering(seed: int, settle: float = 4.5, hold: float = 1.5) -> ClosedLoop:
     return loop
 
 
-@pytest.mark.xfail(strict=True, reason='issue 4 target not met: the dead-reckoned position '
-                   'drifts within the 0.5 s (the aliased wingbeat in the 1 kHz accelerometer); '
-                   'over seeds 1-6 the largest deviation is 77-231 mm with the (s + a)^3 lateral '
-                   'gains and 57-241 mm with the authors (this seed passed with those by luck)')
-def test_half_second_mocap_dropout_keeps_the_robot_within_a_wing_length():
-    loop = hovering(4, hold=3.0)
+@pytest.mark.parametrize('seed', [1, 2, 3, 4, 5, 6])
+def test_half_second_mocap_dropout_keeps_the_robot_within_a_wing_length(seed):
+    # Dead reckoning on the IMU's decimated (anti-aliased) accelerometer; point samples of the
+    # plant drifted 77-231 mm over these seeds (the wingbeat aliased into the band).
+    loop = hovering(seed, hold=3.0)
     t0 = loop.t + 0.1
     loop.plant.add_mocap_dropout(t0, t0 + 0.5)
     start = len(loop.log.t)
@@ -57,11 +56,7 @@ def test_half_second_mocap_dropout_keeps_the_robot_within_a_wing_length():
     assert np.abs(a['est_position'][-1] - a['true_position'][-1]).max() < 2e-3
 
 
-@pytest.mark.xfail(strict=True, reason='the blind descent holds the dead-reckoned vertical '
-                   'speed, and on this plant the aliased wingbeat in the 1 kHz accelerometer '
-                   'makes that estimate drift within seconds: over seeds 1-6, three land, seed 4 '
-                   'cuts the motors 0.4 m up and seeds 2 and 3 crash')
-@pytest.mark.parametrize('seed', [2])
+@pytest.mark.parametrize('seed', [1, 2, 3, 4, 5, 6])
 def test_longer_mocap_loss_leads_to_a_controlled_landing(seed):
     loop = hovering(seed)
     t0 = loop.t + 0.1

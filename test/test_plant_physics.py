@@ -225,3 +225,35 @@ def test_imu_reads_zero_specific_force_in_free_fall():
     for _ in range(50):
         accel += [s.accel for s in plant.step([0, 0, 0, 0]).sensors.imu]
     assert np.allclose(accel, 0.0, atol=1e-6)
+
+
+def test_imu_sample_is_the_mean_of_its_period_substeps():
+    """Each IMU sample is the mean of the 10 substeps ending at it (anti_alias 'mean').
+
+    A MEMS IMU's decimation, checked against a 10 kHz point-sampled IMU on the same flight.
+    """
+    imu = CFG.sensors.imu
+    assert imu.anti_alias == 'mean' and imu.period_substeps == 10
+
+    def flight(**changes):
+        sensors = dataclasses.replace(CFG.sensors, imu=dataclasses.replace(imu, **changes))
+        plant = Plant(dataclasses.replace(CFG, sensors=sensors), seed=0, randomize=False,
+                      sensor_noise=False, actuation_noise=False)
+        plant.reset(position=(0.0, 0.0, 1.0))
+        out = []
+        for _ in range(40):                 # flapping near hover: wing-stop impulses
+            out += plant.step([12.0, 0.3, 0.2, 0.02]).sensors.imu
+        return ({round(s.t / CFG.sim.timestep): s.gyro for s in out},
+                {round(s.t / CFG.sim.timestep): s.accel for s in out})
+
+    gyro, accel = flight()
+    gyro_10k, accel_10k = flight(anti_alias='none', period_substeps=1)
+    assert len(gyro) == 80 and len(gyro_10k) == 800
+    for k in list(accel)[1:]:
+        window = range(k - 9, k + 1)
+        assert np.allclose(accel[k], np.mean([accel_10k[j] for j in window], axis=0), atol=1e-9)
+        assert np.allclose(gyro[k], np.mean([gyro_10k[j] for j in window], axis=0), atol=1e-12)
+    # The point samples differ from the mean: the substeps' acceleration swings within 1 ms.
+    spread = np.std([accel_10k[j] - accel[k] for k in list(accel)[1:]
+                     for j in range(k - 9, k + 1)])
+    assert spread > 1.0

@@ -239,6 +239,9 @@ class ImuConfig:
     accel_noise_std: float = spec('m/s^2', 'white noise per sample', lo=0.0)
     accel_bias_std: Vec3 = spec('m/s^2', 'per-run bias draw')
     accel_model: str = spec('', 'accelerometer model', choices=('physical', 'flappy'))
+    anti_alias: str = spec('', "gyro and accelerometer decimation: 'mean' of the substeps of "
+                           "each sample period, or 'none' (the substep at the sample)",
+                           choices=('mean', 'none'))
 
 
 @dataclass(frozen=True, slots=True)

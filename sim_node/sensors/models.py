@@ -4,6 +4,9 @@ Fixes over the authors' simulator (MODEL.md 6, 11): the accelerometer measures s
 (gravity included) like a real IMU unless the 'flappy' model is chosen; the magnetometer sees the
 Earth field; the mocap delay is a whole number of samples and its delay line starts filled with
 the true initial state (bug B3), so the first deliveries report where the robot really is.
+With ``anti_alias: mean`` each gyro and accelerometer sample is the mean of the plant substeps
+of its sample period (a MEMS IMU oversamples and decimates); point samples of the 10 kHz plant
+alias the wingbeat's wing-stop impulses into the band the fusion integrates.
 Every random draw comes from the generator given at `reset`. ROS-free.
 """
 
@@ -38,6 +41,7 @@ class SensorSuite:
         self._block = np.zeros(4096)
         self._next = self._block.shape[0]
         self._zeros = np.zeros(6)
+        self._carry: np.ndarray | None = None     # the last period - 1 substeps' gyro, accel
 
     def reset(self, rng: np.random.Generator, com: np.ndarray, rot: np.ndarray,
               noise: bool = True) -> None:
@@ -52,6 +56,7 @@ class SensorSuite:
         self.hard_iron = rng.normal(0.0, mag.hard_iron_std, 3) * scale
         self._pending.clear()
         self._dropouts = []
+        self._carry = None
         mc = self.cfg.mocap
         for n in range(mc.latency_samples, 0, -1):
             k = -n * mc.period_substeps
@@ -84,13 +89,11 @@ class SensorSuite:
         cfg = self.cfg
         batch = SensorBatch()
         n = snap.shape[0]
-        accel_cols = COL['accel_physical'] if cfg.imu.accel_model == 'physical' else COL[
-            'accel_flappy']
+        inertial = self._inertial(snap)
         for i in _due(k0, n, cfg.imu.period_substeps):
-            row = snap[i]
             noise = self._normals(6)
-            gyro = row[COL['omega']] + self.gyro_bias + cfg.imu.gyro_noise_std * noise[:3]
-            accel = row[accel_cols] + self.accel_bias + cfg.imu.accel_noise_std * noise[3:]
+            gyro = inertial[i, :3] + self.gyro_bias + cfg.imu.gyro_noise_std * noise[:3]
+            accel = inertial[i, 3:] + self.accel_bias + cfg.imu.accel_noise_std * noise[3:]
             batch.imu.append(ImuSample(t=(k0 + i) * self.dt, gyro=gyro, accel=accel))
         for i in _due(k0, n, cfg.mag.period_substeps):
             rot = snap[i, COL['rot']].reshape(3, 3)
@@ -105,6 +108,26 @@ class SensorSuite:
             if sample is not None:
                 batch.mocap.append(sample)
         return batch
+
+    def _inertial(self, snap: np.ndarray) -> np.ndarray:
+        """Return per-row (gyro, accel) true values as the IMU samples them (n x 6).
+
+        'none': the substep's own values. 'mean': row i is the mean of the period substeps
+        ending at it, continued across ticks (before the first tick: its first substep).
+        """
+        imu = self.cfg.imu
+        accel = COL['accel_physical'] if imu.accel_model == 'physical' else COL['accel_flappy']
+        rows = np.hstack((snap[:, COL['omega']], snap[:, accel]))
+        period = imu.period_substeps
+        if imu.anti_alias == 'none' or period == 1:
+            return rows
+        if self._carry is None:
+            self._carry = np.repeat(rows[:1], period - 1, axis=0)
+        ext = np.vstack((self._carry, rows))
+        self._carry = ext[-(period - 1):].copy()
+        csum = np.cumsum(ext, axis=0)
+        csum = np.vstack((np.zeros((1, 6)), csum))
+        return (csum[period:] - csum[:-period]) / period
 
     def _normals(self, count: int) -> np.ndarray:
         """Return `count` standard normals (zeros without noise), drawn in blocks for speed."""
