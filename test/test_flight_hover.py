@@ -8,6 +8,7 @@ dynamics randomization on unless stated.
 import dataclasses
 import math
 
+from flapping_flight import fly
 from flapping_flight.control import Mode, TELEMETRY_LABELS
 from flapping_flight.geometry import euler_to_quat, quat_multiply, quat_to_rot
 from flapping_flight.missions import load_mission_config, run_mission
@@ -61,6 +62,14 @@ def test_takes_off_hovers_11s_at_04m_lands_and_stops_the_motors(hover):
     assert log['contact'][-1] and not hover.crashed
     assert np.abs(p[-1, :2] - ground[:2]).max() < 0.05
     assert abs(p[-1, 2] - ground[2]) < SEQ.touchdown_error
+
+
+def test_hover_tracking_table_is_at_or_below_the_papers(hover):
+    # Issue 4's Table I (the paper's 10 real flights) on one randomized, noisy flight; steady z
+    # (3.95 mm RMS, 13.75 max) was twice the paper's while the IMU point-sampled the plant.
+    verdict = fly.compare(hover.table)
+    assert all(verdict.values()), {k: v for k, v in verdict.items() if not v}
+    assert hover.table.steady[2].rms < 0.5 * fly.PAPER_TABLE['steady']['z'][0]
 
 
 def test_attitude_estimate_against_ground_truth_in_hover(hover):
