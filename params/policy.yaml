@@ -138,6 +138,11 @@ policy_training:
       # Actor loss -Q(s, pi(s)) + actor_action_l2 sum pi(s)^2 (ours: keeps the residual small
       # where the critic knows nothing; 0 = the paper)
       actor_action_l2: 0.0
+      # Paid once, in the learner's units, at the step the completion latches: this times
+      # policy.task.Task.latch_quality (+1 with the heading already within the hold's 30 deg,
+      # else -1; minus |x_dot| / 1 m/s). The paper's reward never sees the hold, and a
+      # completion 30-45 deg off or at full speed fails it (ours; 0 = the paper)
+      latch_reward: 0.0
       learning_starts: 1000           # samples before the first update, drawn by ...
       warmup: random                  # ... random: uniform actions (SB3, Lillicrap); policy:
                                       # the (near-zero) actor plus exploration noise (ours)

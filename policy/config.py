@@ -175,6 +175,8 @@ class TrainingConfig:
     critic_learning_rate: float = spec('-', 'Adam', lo=0.0)
     critic_l2: float = spec('-', 'critic weight decay', lo=0.0)
     actor_action_l2: float = spec('-', 'penalty on sum pi(s)^2 in the actor loss', lo=0.0)
+    latch_reward: float = spec('-', 'learner reward times the latch quality, paid at the '
+                               'completion latch (0: the paper)')
     learning_starts: int = spec('', 'samples before the first update', lo=0)
     warmup: str = spec('', 'actions before learning_starts: random or policy (+ noise)',
                        choices=('random', 'policy'))

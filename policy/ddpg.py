@@ -40,16 +40,30 @@ from .hover import HoverPool
 from .weights import Actor, configure_torch
 
 
-class ScaledReward(gymnasium.RewardWrapper):
-    """The reward the learner sees: scale r (the paper) or scale symlog(r)."""
+class ScaledReward(gymnasium.Wrapper):
+    """The reward the learner sees: scale r (the paper) or scale symlog(r), plus the latch pay.
 
-    def __init__(self, env: gymnasium.Env, scale: float, transform: str = 'linear') -> None:
+    `latch_reward` (learner units, 0 = the paper) times the env's ``latch_quality`` is added
+    on the step the completion latches (`policy.task.Task.latch_quality`).
+    """
+
+    def __init__(self, env: gymnasium.Env, scale: float, transform: str = 'linear',
+                 latch_reward: float = 0.0) -> None:
         super().__init__(env)
         self.scale = float(scale)
         self.symlog = transform == 'symlog'
+        self.latch_reward = float(latch_reward)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Step the env; return its outputs with the learner's reward."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        r = self.reward(reward)
+        if 'latch_quality' in info:
+            r += self.latch_reward * float(info['latch_quality'])
+        return obs, r, terminated, truncated, info
 
     def reward(self, reward: float) -> float:
-        """Return the transformed, scaled reward."""
+        """Return the transformed, scaled reward of the env's reward."""
         r = float(reward)
         if self.symlog:
             r = math.copysign(math.log1p(abs(r)), r)
@@ -353,7 +367,8 @@ def train(config: Config, out: Path, progress: bool = True, pool: HoverPool | No
     if eval_pool is None and tc.eval_episodes:
         eval_pool = HoverPool(config.policy, pool.plant_cfg, pool.stack_cfg, tc.eval_seed,
                               vehicles=tc.eval_episodes, snapshots=1)
-    env = ScaledReward(EscapeEnv(config, pool), tc.reward_scale, tc.reward_transform)
+    env = ScaledReward(EscapeEnv(config, pool), tc.reward_scale, tc.reward_transform,
+                       tc.latch_reward)
     eval_env = EscapeEnv(config, eval_pool, evaluation=True) if eval_pool is not None else None
     model = build_model(env, tc, tc.max_timesteps)
     monitor = TrainingMonitor(config, out, eval_env, progress)

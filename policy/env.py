@@ -179,6 +179,7 @@ class EscapeEnv(gymnasium.Env):
             return self._obs.copy(), 0.0, True, False, info
         s = loop.state
         t = loop.t - self.t0
+        latch_quality = None
         if not self.latched:
             if self.policy.task.latch == 'true_state':
                 met = task.completed(s.position, s.velocity, s.quat)
@@ -188,6 +189,7 @@ class EscapeEnv(gymnasium.Env):
             if met:
                 self.latched = True
                 self.latch_time = t
+                latch_quality = task.latch_quality(s.velocity, s.quat)
         reward = task.reward(s.position, s.velocity, s.quat, s.omega, a, self._prev_action)
         self._prev_action = a
         reason = task.termination(t, s.position, s.quat, s.contact, self.heuristics,
@@ -210,6 +212,8 @@ class EscapeEnv(gymnasium.Env):
         terminated = bool(reason)
         truncated = not terminated and t >= self.length - 0.5 * self._period
         info: dict[str, Any] = {'t': t, 'reason': reason, 'completed': self.latched}
+        if latch_quality is not None:
+            info['latch_quality'] = latch_quality
         if terminated or truncated:
             self._done = True
             self.reason = reason

@@ -87,6 +87,18 @@ class Task:
         """Return the 3-D distance to p_T [m]."""
         return float(np.linalg.norm(np.asarray(position, dtype=float) - self.target))
 
+    def latch_quality(self, velocity: npt.ArrayLike, quat: npt.ArrayLike) -> float:
+        """Return how well a completion in this state sets up the hold, in [-2, 1].
+
+        +1 when the heading is already within the hold's limit (a completion further off fails
+        the hold at once), else -1; minus |x_dot| over the completion speed limit (the speed
+        the controller must brake in the hold ball). The training option
+        ``training.latch_reward`` pays this once, at the latch.
+        """
+        esc = self.escape
+        heading = 1.0 if self.heading_error(quat) <= esc.hold_heading else -1.0
+        return heading - abs(float(np.asarray(velocity, dtype=float)[0])) / esc.completion_speed
+
     # -- the task's judgements --------------------------------------------------------------
     def completed(self, position: npt.ArrayLike, velocity: npt.ArrayLike,
                   quat: npt.ArrayLike) -> bool:

@@ -78,6 +78,18 @@ def test_completion_thresholds():
     assert TASK.completed([x_t - 0.04, 0, 0.4], Z3, euler_to_quat(0.0, 0.0, -math.pi + 0.2))
 
 
+def test_latch_quality_rewards_a_completion_the_hold_can_keep():
+    hold = CFG.escape.hold_heading
+    inside = euler_to_quat(0.0, 0.0, math.pi - 0.9 * hold)
+    outside = euler_to_quat(0.0, 0.0, math.pi - 1.1 * hold)
+    speed = CFG.escape.completion_speed
+    assert TASK.latch_quality(Z3, AT_TARGET) == pytest.approx(1.0)
+    assert TASK.latch_quality(Z3, inside) == pytest.approx(1.0)
+    assert TASK.latch_quality(Z3, outside) == pytest.approx(-1.0)
+    assert TASK.latch_quality([-0.5 * speed, 0.3, 0.0], inside) == pytest.approx(0.5)
+    assert TASK.latch_quality([speed, 0.0, 0.0], outside) == pytest.approx(-2.0)
+
+
 @pytest.mark.parametrize('t, position, yaw, contact, reason', [
     (0.1, [0.0, 0.0, 0.4], 0.0, True, T.CONTACT),
     (0.1, [-0.32, 0.0, 0.4], 0.0, False, T.OVERSHOOT),

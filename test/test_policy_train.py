@@ -129,3 +129,26 @@ def test_training_options_symlog_reward_td3_and_action_penalty(pool):
     with torch.no_grad():
         plain = model.critic.q_networks[0](torch.cat([obs, a], dim=1))
         assert float(model.critic.q1_forward(obs, a)) == pytest.approx(float(plain) - 0.5)
+
+
+def test_latch_reward_is_paid_once_at_the_completion_latch(pool):
+    # a = 0 is no residual: the controller alone flies the escape.
+    cfg = load_config(overrides={'policy.action.scaling': 'zero_centered',
+                                 'policy.termination.deadlines': False})
+    plain = ScaledReward(EscapeEnv(cfg, pool), 0.05)
+    paid = ScaledReward(EscapeEnv(cfg, pool), 0.05, latch_reward=3.0)
+    plain.reset(seed=5)
+    paid.reset(seed=5)
+    extra, quality = [], []
+    for _ in range(1000):
+        _, r0, end0, cut0, _ = plain.step(np.zeros(4))
+        _, r1, end1, cut1, info = paid.step(np.zeros(4))
+        extra.append(r1 - r0)
+        if 'latch_quality' in info:
+            quality.append(info['latch_quality'])
+        if end1 or cut1:
+            break
+    assert len(quality) == 1, 'the controller alone completes this escape once'
+    assert -2.0 <= quality[0] <= 1.0
+    assert sum(abs(e) > 0.0 for e in extra) == 1
+    assert max(extra, key=abs) == pytest.approx(3.0 * quality[0])
