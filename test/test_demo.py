@@ -3,14 +3,11 @@
 Exactly what ``make demo`` runs (bring-up with the recorder, takeoff, hover, ``escape/trigger``,
 the policy's escape, hover, landing, shutdown, analysis of the new bag), with the demo's own
 parameters: 20 s of wall time here. Checks what the user is promised: exit 0, a bag with every
-phase in it, a report, the plots, and an escape judged against issue 6's definitions by the
-analysis on the recorded ground truth. It used to hover 1 s before the trigger instead of the
-demo's 3 s, and required the escape's success: the outcome hung on the sim time the trigger
-happened to come at (it depends on the wall-clock retry of the call). Measured this session,
-the demo's escape completed and settled in most runs, missed the 30 deg heading hold in some,
-and in 3 of about 12 graph runs (t0 3.426 and 5.432 s) did not complete within the 2 s episode
-at all, as issue 6's lockstep graph flights (8 of 10) already showed. So the test checks the
-code path and that the escape was flown, found and judged; the success rate is issue 6's.
+phase in it, a report, the plots, and an escape that meets issue 6's success definition, judged
+by the analysis on the recorded ground truth. The trigger's sim time depends on the wall-clock
+retry of the call; with session 4's policy and IMU model the outcome hung on that tick (3 of
+about 12 runs did not complete), so the test then checked only that the escape was judged.
+Session 5's IMU model and policy succeed on every tick measured (see the assertion).
 """
 
 import json
@@ -53,10 +50,11 @@ def test_demo_flies_the_escape_and_leaves_bag_report_and_plots(tmp_path):
         assert (analysis / png).stat().st_size > 10_000, png
     result = json.loads((analysis / 'analysis.json').read_text())
     (maneuver,) = result['maneuvers']
-    # The escape was found and judged (its verdict is in the report and on stdout); whether it
-    # succeeds is issue 6's measurement, not a pass/fail of the demo's code path (docstring).
-    verdict = 'success' if maneuver['success'] else maneuver['reason']
-    assert verdict in report and verdict in text
+    # The escape meets issue 6's success definition (issue 9). Ten demo runs in session 5, each
+    # triggered on another tick (t0 5.46-5.80 s), all succeeded in 19.3-21.3 wingbeats, with
+    # the hold within 51-54 mm (limit 70) and 8-10 deg (limit 30).
+    assert maneuver['success'], maneuver['reason']
+    assert 'success' in report and 'success' in text
     assert maneuver['t0'] > 0 and maneuver['target_heading'] == pytest.approx(math.pi)
     assert 'setpoint jump' in maneuver['trigger'] and maneuver['target_source'] == 'setpoint'
     assert result['missing_topics'] == {}
