@@ -28,6 +28,7 @@ from flapping_flight.config import build, load_params, spec
 from flapping_flight.nodes import wire
 
 DEMO_FILE = 'demo'
+BAG_NAME = 'flight.mcap'          # the demo's bag in its output folder
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,7 +243,7 @@ def _mode_name(value: float) -> str:
 def fly(args: argparse.Namespace, cfg: DemoConfig, out: Path) -> Path:
     """Run the graph and the flight; return the bag path."""
     from flapping_flight.control import Mode
-    bag = out / 'flight.mcap'
+    bag = out / BAG_NAME
     cmd = [sys.executable, '-m', 'flapping_flight.cli', 'launch', 'sim', '--record',
            '--bag', str(bag), '--seed', str(args.seed),
            '--mode', 'realtime' if args.realtime else 'lockstep',
@@ -341,10 +342,17 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_demo_config(args.config)
     stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
     out = args.out if args.out is not None else Path('bags') / f'demo_{stamp}'
+    if (out / BAG_NAME).exists():
+        # The recorder refuses to overwrite a bag; the analysis would then report the old one.
+        sys.stderr.write(f'demo: --out {out}: it already holds a demo bag ({out / BAG_NAME}); '
+                         'give another folder or remove that one\n')
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.monotonic()
     try:
         bag = fly(args, cfg, out)
+        if not bag.is_file():
+            raise DemoError(f'the recorder wrote no bag at {bag} (see {out / "launch.log"})')
     except DemoError as exc:
         _say(f'FAILED: {exc}')
         if args.realtime:

@@ -59,3 +59,14 @@ def test_demo_flies_the_escape_and_leaves_bag_report_and_plots(tmp_path):
     assert 'setpoint jump' in maneuver['trigger'] and maneuver['target_source'] == 'setpoint'
     assert result['missing_topics'] == {}
     assert result['tracking_table'] is not None
+
+
+def test_demo_refuses_an_output_folder_that_holds_a_bag(tmp_path):
+    # The recorder would refuse to overwrite it, and the analysis then report the old flight.
+    old = tmp_path / 'flight.mcap'
+    old.write_bytes(b'old flight')
+    proc = subprocess.run([sys.executable, '-m', 'flapping_flight.cli', 'demo', '--out',
+                           str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert str(old) in proc.stderr and 'already holds a demo bag' in proc.stderr
+    assert old.read_bytes() == b'old flight' and not (tmp_path / 'launch.log').exists()
