@@ -41,4 +41,10 @@ robot_emulator:
     emulator:
       url: udpin://127.0.0.1:14560  # serves the bridge's default url; pty:// for a serial pair
       seed: 0                       # plant seed (dynamics randomization and sensor noise)
-      max_lag: 0.02                 # s, lag behind the wall clock caught up before time is given up
+      # A host stall of the emulator's process is caught up tick by tick, the robot flying on
+      # its last command meanwhile, as a real robot flies on while its ground station stalls;
+      # its clock stays on the wall clock. Only a stall past 2x the watchdog (which has cut the
+      # motors by then) is given up (a slip). At 0.02 s the 20-30 ms VM stalls seen here
+      # slipped the robot clock: the bridge took 50 samples to re-anchor its IMU stamps, and
+      # the commands stamped from them were rejected as stale until the watchdog cut.
+      max_lag: 0.1                  # s, lag behind the wall clock caught up before time is given up
