@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'trigger': ('flapping_flight.services_cli', 'call escape/trigger (arm the escape maneuver)'),
     'takeoff': ('flapping_flight.services_cli', "call the controller's takeoff service"),
     'land': ('flapping_flight.services_cli', "call the controller's land service"),
+    'arm': ('flapping_flight.services_cli', "call the hardware bridge's arm service (motors on)"),
+    'disarm': ('flapping_flight.services_cli', "call the hardware bridge's disarm service"),
     'emulate-robot': ('sim_node.emulate', 'run the plant in real time behind the robot link'),
 }
 

@@ -1,7 +1,8 @@
-"""``flapping-flight trigger|takeoff|land``: call the graph's std_srvs/Trigger services.
+"""``flapping-flight trigger|takeoff|land|arm|disarm``: call the graph's std_srvs/Trigger services.
 
 ``trigger`` calls escape/trigger (policy_node), ``takeoff`` and ``land`` the controller's
-services (names and types from `flapping_flight.interfaces`). The response message is printed;
+services, ``arm`` and ``disarm`` the hardware bridge's (the robot's motors; names and types from
+`flapping_flight.interfaces`). The response message is printed;
 the exit status is 0 when the service answered ``success: true``, 1 on ``success: false`` and 2
 when the service was not available (or did not answer) within ``--timeout``.
 """
@@ -14,10 +15,11 @@ import os
 import sys
 import time
 
-from flapping_flight.interfaces import ESCAPE_TRIGGER, LAND, Service, TAKEOFF
+from flapping_flight.interfaces import ARM, DISARM, ESCAPE_TRIGGER, LAND, Service, TAKEOFF
 
 #: Subcommand -> the Trigger service it calls.
-SERVICES = {'trigger': ESCAPE_TRIGGER, 'takeoff': TAKEOFF, 'land': LAND}
+SERVICES = {'trigger': ESCAPE_TRIGGER, 'takeoff': TAKEOFF, 'land': LAND, 'arm': ARM,
+            'disarm': DISARM}
 DEFAULT_TIMEOUT = 5.0  # s wall, discovery plus the answer (discovery on loopback takes < 1 s)
 EXIT_SUCCESS, EXIT_REFUSED, EXIT_UNAVAILABLE = 0, 1, 2
 
@@ -80,7 +82,7 @@ def call_trigger(service: Service, timeout: float, domain_id: int | None = None)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Declare the options shared by ``trigger``, ``takeoff`` and ``land``."""
+    """Declare the options shared by the service commands."""
     parser.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT, metavar='S',
                         help=f'seconds to wait for the service and its answer '
                         f'(default {DEFAULT_TIMEOUT:g})')

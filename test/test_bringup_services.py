@@ -1,8 +1,8 @@
-"""``flapping-flight trigger|takeoff|land`` against a tiny std_srvs/Trigger server process.
+"""``flapping-flight trigger|takeoff|land|arm|disarm`` against a tiny Trigger server process.
 
-The server answers escape/trigger and takeoff with success and land with a refusal; the exit
-status must follow (0, 0, 1), the response message must be printed, and with no server the
-command must give up with status 2 within its timeout.
+The server answers escape/trigger, takeoff and disarm with success, land and arm with a
+refusal; the exit status must follow (0 or 1), the response message must be printed, and
+with no server the command must give up with status 2 within its timeout.
 """
 
 import os
@@ -18,12 +18,14 @@ EMPTY_DOMAIN_ID = 84
 SERVER = """
 import signal
 
-from flapping_flight.interfaces import ESCAPE_TRIGGER, LAND, TAKEOFF
+from flapping_flight.interfaces import ARM, DISARM, ESCAPE_TRIGGER, LAND, TAKEOFF
 import rclpy
 from rclpy.signals import SignalHandlerOptions
 
 ANSWERS = {ESCAPE_TRIGGER: (True, 'escape armed'), TAKEOFF: (True, 'taking off to 0.4 m'),
-           LAND: (False, 'not flying: nothing to land')}
+           LAND: (False, 'not flying: nothing to land'),
+           ARM: (False, 'robot refused to arm: MAV_RESULT_DENIED'),
+           DISARM: (True, 'robot disarmed')}
 stop = []
 
 
@@ -80,6 +82,8 @@ def server(tmp_path_factory: pytest.TempPathFactory):
     ('trigger', 0, 'escape armed'),
     ('takeoff', 0, 'taking off to 0.4 m'),
     ('land', 1, 'not flying: nothing to land'),
+    ('arm', 1, 'robot refused to arm: MAV_RESULT_DENIED'),
+    ('disarm', 0, 'robot disarmed'),
 ])
 def test_response_is_printed_and_sets_the_exit_status(server, command, code, message) -> None:
     done = _cli(command, '--timeout', '10', domain=DOMAIN_ID)
