@@ -146,6 +146,7 @@ class Monitor:
         self.mocap: list[tuple[float, float]] = []        # (wall, z)
         self.xy: list[tuple[float, float]] = []
         self.modes: list[tuple[float, str]] = []          # (wall, mode) from /diagnostics
+        self.fused = False                                # position fusion reported healthy
         self.health: list[tuple[float, int, dict]] = []   # (wall, level, values)
         self.node.create_subscription(MOCAP_POSE.msg_type, MOCAP_TOPIC, self._on_mocap,
                                       qos_profile(MOCAP_POSE.qos))
@@ -180,6 +181,8 @@ class Monitor:
                     self.health.append((time.time(), status.level[0], values))
                 elif status.name == 'controller_node':
                     self.modes.append((time.time(), values['mode']))
+                elif status.name == 'position_fusion_node':
+                    self.fused = self.fused or values.get('healthy') == 'True'
 
     def call(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
         client = self.clients[service]
@@ -267,8 +270,11 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
                             '--remap', f'position_fusion_node:mocap/pose:={MOCAP_TOPIC}'], env)
         processes.append(launcher)
         monitor.watched = list(processes)
-        monitor.wait(lambda: monitor.modes and monitor.mocap, START_TIMEOUT,
-                     'controller diagnostics and mocap flowing')
+        # As an operator does: arm once the stack is up and fusing mocap. Armed while the
+        # graph's processes were still starting, a 0.3 s stall there once let the robot's
+        # watchdog cut the motors before the takeoff.
+        monitor.wait(lambda: monitor.modes and monitor.mocap and monitor.fused, START_TIMEOUT,
+                     'controller diagnostics, mocap flowing and the position fused')
         monitor.retry(ARM.name, START_TIMEOUT)
         monitor.retry(TAKEOFF.name, START_TIMEOUT)
         launcher.wait_for(MODE_LINE.replace(r'(\w+)', 'HOVER'), CLIMB_TIMEOUT)
