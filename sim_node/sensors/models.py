@@ -89,11 +89,11 @@ class SensorSuite:
         cfg = self.cfg
         batch = SensorBatch()
         n = snap.shape[0]
-        inertial = self._inertial(snap)
-        for i in _due(k0, n, cfg.imu.period_substeps):
+        due = _due(k0, n, cfg.imu.period_substeps)
+        for i, true in zip(due, self._inertial(snap, due)):
             noise = self._normals(6)
-            gyro = inertial[i, :3] + self.gyro_bias + cfg.imu.gyro_noise_std * noise[:3]
-            accel = inertial[i, 3:] + self.accel_bias + cfg.imu.accel_noise_std * noise[3:]
+            gyro = true[:3] + self.gyro_bias + cfg.imu.gyro_noise_std * noise[:3]
+            accel = true[3:] + self.accel_bias + cfg.imu.accel_noise_std * noise[3:]
             batch.imu.append(ImuSample(t=(k0 + i) * self.dt, gyro=gyro, accel=accel))
         for i in _due(k0, n, cfg.mag.period_substeps):
             rot = snap[i, COL['rot']].reshape(3, 3)
@@ -109,25 +109,26 @@ class SensorSuite:
                 batch.mocap.append(sample)
         return batch
 
-    def _inertial(self, snap: np.ndarray) -> np.ndarray:
-        """Return per-row (gyro, accel) true values as the IMU samples them (n x 6).
+    def _inertial(self, snap: np.ndarray, due: range) -> np.ndarray:
+        """Return the true (gyro, accel) the IMU samples at the `due` rows (len(due) x 6).
 
-        'none': the substep's own values. 'mean': row i is the mean of the period substeps
-        ending at it, continued across ticks (before the first tick: its first substep).
+        'none': the substep's own values. 'mean': the mean of the period substeps ending at
+        each due row, continued across ticks (before the first tick: its first substep); the
+        windows of successive samples tile the substeps, so they are one reshape.
         """
         imu = self.cfg.imu
         accel = COL['accel_physical'] if imu.accel_model == 'physical' else COL['accel_flappy']
         rows = np.hstack((snap[:, COL['omega']], snap[:, accel]))
         period = imu.period_substeps
         if imu.anti_alias == 'none' or period == 1:
-            return rows
+            return rows[due.start::period]
         if self._carry is None:
             self._carry = np.repeat(rows[:1], period - 1, axis=0)
         ext = np.vstack((self._carry, rows))
         self._carry = ext[-(period - 1):].copy()
-        csum = np.cumsum(ext, axis=0)
-        csum = np.vstack((np.zeros((1, 6)), csum))
-        return (csum[period:] - csum[:-period]) / period
+        # Row i of snap is ext[i + period - 1]: the window ending at it is ext[i:i + period].
+        tiles = ext[due.start:due.start + len(due) * period]
+        return tiles.reshape(len(due), period, 6).mean(axis=1)
 
     def _normals(self, count: int) -> np.ndarray:
         """Return `count` standard normals (zeros without noise), drawn in blocks for speed."""
