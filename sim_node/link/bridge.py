@@ -13,21 +13,21 @@ Rules
 - Only good frames from the robot's MAVLink ids count as heard; a frame from anyone else, or
   targeted at another system, is counted as foreign and dropped. Corrupt and malformed bytes
   are counted by the `StreamParser` (`ParserStats`) and never acted on.
-- IMU stamps: a HIGHRES_IMU sample taken at robot time ``tau`` is stamped ``tau + offset`` on
-  the graph clock, where ``offset`` is the lower envelope of ``arrival - tau`` (the smallest
-  transit delay seen), allowed to creep up by ``clock_drift_tolerance`` per second so a slow
-  robot crystal is followed (`ClockMap`). When every arrival for ``clock_step_samples`` samples
-  in a row is more than ``clock_step`` later than the map says, the robot clock has stepped
-  back against the graph clock (a stalled emulator pauses its clock, a slipping plant):
-  the offset jumps to the smallest of those delays, counted in ``clock_steps``. Creeping
-  at the drift tolerance instead, a 26 ms step (measured: one emulator stall at start-up) kept
-  every command stale for tens of seconds. Samples that arrive together are stamped with the
-  offset after all of them, so a stamp is never later than its arrival and the robot's sampling
-  intervals are kept. A sample whose robot stamp is not after the previous one is dropped as
-  out of order, unless the robot clock stepped back by more than ``link_timeout`` (a restarted
-  robot), which restarts the map. With a monotonic graph clock the stamps only increase; a
-  sample whose stamp would not be after the previous one (the system clock stepped back) is
-  dropped and counted, so the graph never sees a stamp go back.
+- IMU stamps: a HIGHRES_IMU sample taken at robot time ``tau`` is stamped ``tau + offset`` on the
+  graph clock, where ``offset`` is the lower envelope of ``arrival - tau`` (the smallest transit
+  delay seen), allowed to creep up by ``clock_drift_tolerance`` per second so a slow robot crystal
+  is followed (`ClockMap`). When every arrival for ``clock_step_samples`` samples in a row is more
+  than ``clock_step`` later than the map says, the robot clock has stepped back against the graph
+  clock (a robot clock that pauses, as the emulator's does past a long stall): the offset jumps to
+  the smallest of those delays, counted in ``clock_steps``. Creeping at the drift tolerance
+  instead, a 26 ms step (measured: one emulator stall at start-up) kept every command stale for
+  tens of seconds. Samples that arrive together are stamped with the offset after all of them, so a
+  stamp is never later than its arrival and the robot's sampling intervals are kept. A sample whose
+  robot stamp is not after the previous one is dropped as out of order, unless the robot clock
+  stepped back by more than ``link_timeout`` (a restarted robot), which restarts the map. With a
+  monotonic graph clock the stamps only increase; a sample whose stamp would not be after the
+  previous one (the system clock stepped back) is dropped and counted, so the graph never sees a
+  stamp go back.
 - Link state: WAITING until the first good frame, UP while frames keep coming, LOST when
   nothing was heard for ``link_timeout``; it is UP again at the next good frame (the clock map
   restarts, the robot may have rebooted).
