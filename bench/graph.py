@@ -15,6 +15,9 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    Float64MultiArray of wingbeat_cmd, RELIABLE keep-last 10, `runner.make_executor()` on both
    sides. ``rclpy_roundtrip_p50_ms`` / ``_p99_ms`` are over ``PINGS`` round trips (time.monotonic
    at send and at the echo's callback) after ``WARMUP_PINGS`` discarded ones.
+1b. Machine floor (`machine_floor`, before any graph runs): a lone process at the real-time
+   graph's SCHED_FIFO priority wakes every stack period for ``FLOOR_S`` s:
+   ``machine_wakeup_late_p99_ms``, ``machine_lost_ticks_pct`` (wake-ups a whole period late).
 2. Lockstep (``--mode lockstep``, pipelined by one tick). Take off (``takeoff`` retried until
    the estimators accept it), wait for the controller's diagnostics to report HOVER, then
    ``graph_lockstep_rtf`` = sim seconds / wall seconds between two sim_node /diagnostics
@@ -46,7 +49,8 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    behind the tick the stack is computing, one to two stack ticks by construction (it falls
    as the graph gets faster). ``graph_lockstep_rtf_observed`` is the RTF of this window (the
    observer's 1.5k messages/s cost CPU that the graph shares).
-4. Real time (``--mode realtime``, a fresh graph): take off, then from the next sim_node
+4. Real time (``--mode realtime``, a fresh graph, sim_node and the flight stack at their
+   ``rt_priority`` where the machine grants it): take off, then from the next sim_node
    /diagnostics after the takeoff was accepted, over ``REALTIME_SIM_S`` sim seconds of the
    flight (climb and hover; counted whether or not it reaches HOVER; the controller modes on
    its 1 Hz diagnostics are reported), ``realtime_missed_ticks_pct`` = 100 (late + lost) /
@@ -58,11 +62,13 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    plant's own stalls (``slips``: it paused sim time instead of catching up) go to stderr.
    Then, for ``REALTIME_LATENCY_SIM_S`` more, the IMU to command latency as in 3: here the
    plant paces itself to the wall clock and nothing queues ahead of a sample, so this is the
-   flight stack's latency as the robot has it, the issue's figure: ``imu_to_cmd_p50_ms``,
-   ``imu_to_cmd_p99_ms``. Cross-checks: ``imu_to_cmd_src_p99_ms`` from the DDS source
-   timestamps (the publishers' system clock at publication, same machine: the
-   publication-to-publication time exactly), and on stderr the same from time.monotonic() in
-   the callbacks.
+   flight stack's latency as the robot has it, the issue's figure (from an IMU sample's
+   publication to the command that used it): ``imu_to_cmd_p50_ms``, ``imu_to_cmd_p99_ms`` from
+   the DDS source timestamps of both messages (the publishers' system clock at publication,
+   same machine: the publication-to-publication time exactly). Cross-check:
+   ``imu_to_cmd_rx_p99_ms`` from their reception timestamps here (it adds this observer's own
+   scheduling: in real time the graph runs at SCHED_FIFO and this process does not), and on
+   stderr the same from time.monotonic() in the callbacks.
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
 stderr; the launcher's logs to a temporary folder named there. Every wait is bounded; every
@@ -102,6 +108,7 @@ REALTIME_SIM_S = 6.0      # s sim of hover counted in real time
 STARTUP_S = 60.0          # s wall: graph up and takeoff accepted
 TAKEOFF_S = 45.0          # s wall: takeoff accepted to HOVER
 STALL_S = 15.0            # s wall without a sim_node /diagnostics message
+FLOOR_S = 10.0            # s wall of the machine-floor probe's periodic wake-ups
 STOP_S = 12.0             # s wall after SIGINT before SIGKILL (the launcher's own 5 + 3 s)
 SERVICE_S = 10.0          # s wall for one service answer
 
@@ -135,6 +142,54 @@ def _stop_group(proc: subprocess.Popen, grace: float) -> None:
             except ProcessLookupError:
                 pass
             proc.wait(timeout=5.0)
+
+
+# -------------------------------------------------------------------------- machine floor
+def wakeups(seconds: float, period: float, priority: int) -> None:
+    """Child process: sleep to a periodic wall-clock deadline; print each wake-up's lateness."""
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    n = int(round(seconds / period))
+    late = np.empty(n)
+    due = time.monotonic()
+    for i in range(n):
+        due += period
+        delay = due - time.monotonic()
+        if delay > 0.0:
+            time.sleep(delay)
+        late[i] = time.monotonic() - due
+    sys.stdout.write(' '.join(f'{v:.7f}' for v in late) + '\n')
+
+
+def machine_floor(period: float) -> dict[str, float]:
+    """Measure how late a lone periodic process wakes on this machine (nothing else running).
+
+    A child process at the real-time graph's own scheduling (SCHED_FIFO at sim_node's
+    ``rt_priority`` where granted, else normal) sleeps to a deadline every stack period for
+    ``FLOOR_S`` s. ``machine_wakeup_late_p99_ms`` is its wake-ups' p99 lateness;
+    ``machine_lost_ticks_pct`` the share of wake-ups more than a whole period late: a process
+    of the graph, alone on the machine, losing a tick that way cannot keep a real-time tick's
+    deadline either, whatever the graph does (a floor under ``realtime_missed_ticks_pct``).
+    """
+    from flapping_flight.bringup import load_graph, rt_refusal
+    priority = load_graph('sim').entry('sim_node').rt_priority
+    refused = rt_refusal(priority) if priority else 'no rt_priority in the graph'
+    if refused is not None:
+        _say(f'machine floor: normal scheduling ({refused})')
+        priority = 0
+    probe = subprocess.run([sys.executable, __file__, '--wakeups', str(FLOOR_S), '--priority',
+                            str(priority)], capture_output=True, text=True,
+                           timeout=FLOOR_S + 30.0)
+    if probe.returncode != 0:
+        raise BenchError(f'machine floor: the probe failed: {probe.stderr.strip()}')
+    late = np.array([float(v) for v in probe.stdout.split()])
+    lost = int(np.count_nonzero(late > period))
+    _say(f'machine floor: {late.size} wake-ups every {period * 1e3:g} ms at '
+         f'{f"SCHED_FIFO {priority}" if priority else "normal scheduling"}: late median '
+         f'{np.median(late) * 1e3:.3f} p99 {np.percentile(late, 99) * 1e3:.3f} max '
+         f'{late.max() * 1e3:.3f} ms, {lost} more than a period late')
+    return {'machine_wakeup_late_p99_ms': float(np.percentile(late, 99) * 1e3),
+            'machine_lost_ticks_pct': 100.0 * lost / late.size}
 
 
 # ----------------------------------------------------------------------------- round trip
@@ -445,9 +500,9 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         if lat['dds'].size == 0:
             raise BenchError('realtime: no command matched with an IMU sample')
         _say('realtime latency: ' + _latency_text(lat))
-        out['imu_to_cmd_p50_ms'] = float(np.median(lat['dds']) * 1e3)
-        out['imu_to_cmd_p99_ms'] = float(np.percentile(lat['dds'], 99) * 1e3)
-        out['imu_to_cmd_src_p99_ms'] = float(np.percentile(lat['source'], 99) * 1e3)
+        out['imu_to_cmd_p50_ms'] = float(np.median(lat['source']) * 1e3)
+        out['imu_to_cmd_p99_ms'] = float(np.percentile(lat['source'], 99) * 1e3)
+        out['imu_to_cmd_rx_p99_ms'] = float(np.percentile(lat['dds'], 99) * 1e3)
     finally:
         obs.stop_latency()
         stop_graph(proc, log_path)
@@ -468,7 +523,13 @@ def _latency_text(lat: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--pong', type=float, metavar='SECONDS', help=argparse.SUPPRESS)
+    parser.add_argument('--wakeups', type=float, metavar='SECONDS', help=argparse.SUPPRESS)
+    parser.add_argument('--priority', type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.wakeups is not None:
+        from flapping_flight.nodes.stack_nodes import stack_period
+        wakeups(args.wakeups, stack_period(), args.priority)
+        return
     os.environ['ROS_DOMAIN_ID'] = os.environ.get(ENV_DOMAIN, DOMAIN)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.pong is not None:
@@ -499,6 +560,11 @@ def main() -> None:
         except BenchError as exc:
             failed.append(str(exc))
             _say(f'FAILED: {exc}')
+        try:
+            figures.update(machine_floor(period))
+        except BenchError as exc:
+            failed.append(str(exc))
+            _say(f'FAILED: {exc}')
         obs = Observer(node, executor)
         for phase in (lockstep, realtime):
             try:
@@ -517,8 +583,9 @@ def main() -> None:
     names = ('rclpy_roundtrip_p50_ms', 'rclpy_roundtrip_p99_ms', 'graph_lockstep_rtf',
              'graph_lockstep_rtf_observed', 'graph_tick_ms', 'graph_tick_over_bare_roundtrip',
              'imu_to_cmd_lockstep_p50_ms', 'imu_to_cmd_lockstep_p99_ms',
+             'machine_wakeup_late_p99_ms', 'machine_lost_ticks_pct',
              'realtime_missed_ticks_pct', 'imu_to_cmd_p50_ms', 'imu_to_cmd_p99_ms',
-             'imu_to_cmd_src_p99_ms')
+             'imu_to_cmd_rx_p99_ms')
     for name in names:
         _figure(name, figures.get(name, math.nan))
     _say(f'done in {time.monotonic() - wall0:.0f} s wall')

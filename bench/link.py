@@ -87,9 +87,8 @@ def main() -> None:
         return
     total = WARMUP_S + args.seconds
     bin_dir = Path(sys.executable).parent
-    probe = subprocess.run([sys.executable, '-c', 'import os; os.sched_setscheduler(0, '
-                            'os.SCHED_FIFO, os.sched_param(1))'], capture_output=True)
-    rt = ['--rt-priority', str(EMULATOR_RT)] if probe.returncode == 0 else []
+    from flapping_flight.bringup import rt_refusal
+    rt = ['--rt-priority', str(EMULATOR_RT)] if rt_refusal(EMULATOR_RT) is None else []
     emulator = subprocess.Popen(
         [str(bin_dir / 'flapping-flight'), 'emulate-robot', '--url',
          f'udpin://127.0.0.1:{PORT}', '--duration', str(total + 10.0), *rt],

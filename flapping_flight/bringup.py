@@ -65,8 +65,9 @@ _NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*$')
 #: An rclpy log line (``[INFO] [1797291917.61] [controller_node]: ...``, colours allowed).
 _LOG_LINE = re.compile(r'(?:\x1b\[[0-9;]*m)?\[[A-Z]+\] \[[0-9.]+\] \[([A-Za-z0-9_.]+)\]')
 _ENTRY_KEYS = ('name', 'executable', 'params', 'parameters', 'remaps', 'required', 'enabled_by',
-               'process', 'nice')
-_TOP_KEYS = ('schema_version', 'graph', 'shutdown', 'options', 'recording', 'nodes')
+               'process', 'nice', 'rt_priority')
+_TOP_KEYS = ('schema_version', 'graph', 'shutdown', 'options', 'recording', 'realtime_when',
+             'nodes')
 _TYPE_WORDS = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
 _POLL = 0.1  # s, longest wait of the event loop (child exits are polled)
 _DRAIN = 1.0  # s, longest wait for a dead child's last output
@@ -98,6 +99,7 @@ class NodeEntry:
     index: int
     process: str | None = None
     nice: int = 0
+    rt_priority: int = 0
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,9 @@ class Graph:
     nodes: tuple[NodeEntry, ...]
     #: Overrides applied when the recorder runs: node -> ((parameter, value), ...).
     recording: dict[str, tuple[tuple[str, Any], ...]] = field(default_factory=dict)
+    #: The node parameter values under which the graph runs in real time, when the nodes'
+    #: ``rt_priority`` applies: node -> ((parameter, value), ...); empty: always.
+    realtime_when: dict[str, tuple[tuple[str, Any], ...]] = field(default_factory=dict)
 
     def entry(self, name: str) -> NodeEntry:
         """Return the entry of node `name` (KeyError when there is none)."""
@@ -151,6 +156,7 @@ class NodeLaunch:
     required: bool
     process: str | None = None
     nice: int = 0
+    rt_priority: int = 0
 
     def ros_arguments(self, node_rename: bool = True) -> list[str]:
         """Return the ``--ros-args`` part (without the flag itself).
@@ -201,6 +207,11 @@ class ProcessLaunch:
     def nice(self) -> int:
         """The process's niceness: its most important (least nice) node's."""
         return min(node.nice for node in self.nodes)
+
+    @property
+    def rt_priority(self) -> int:
+        """The process's real-time priority: its most urgent node's (0: normal scheduling)."""
+        return max(node.rt_priority for node in self.nodes)
 
     def ros_arguments(self) -> list[str]:
         """Return the ``--ros-args`` part: every member's arguments, node-qualified.
@@ -312,8 +323,10 @@ def load_graph(graph: str | os.PathLike) -> Graph:
             raise GraphError(source, f'nodes[{entry.index}].process',
                              f'process name {entry.process!r} is also a node name')
     options = _options(doc.get('options') or {}, entries, source)
-    recording = _recording(doc.get('recording') or {}, entries, source)
-    return Graph(name, source, shutdown, options, tuple(entries), recording)
+    recording = _node_values(doc.get('recording') or {}, entries, source, 'recording')
+    realtime_when = _node_values(doc.get('realtime_when') or {}, entries, source,
+                                 'realtime_when')
+    return Graph(name, source, shutdown, options, tuple(entries), recording, realtime_when)
 
 
 def _check_keys(mapping: Mapping, allowed: Iterable[str], required: Iterable[str], source: str,
@@ -372,9 +385,18 @@ def _entry(raw: Any, i: int, source: str) -> NodeEntry:
     if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
         raise GraphError(source, f'{where}.nice', 'expected an integer 0..19 (added to the '
                          f"launcher's niceness), got {nice!r}")
+    rt_priority = raw.get('rt_priority', 0)
+    if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not (
+            0 <= rt_priority <= 99):
+        raise GraphError(source, f'{where}.rt_priority', 'expected an integer 0..99 (SCHED_FIFO '
+                         f'priority, 0: normal scheduling), got {rt_priority!r}')
+    if rt_priority and nice:
+        raise GraphError(source, f'{where}.rt_priority', 'a node has a niceness or a real-time '
+                         f'priority, not both (nice {nice}, rt_priority {rt_priority})')
     return NodeEntry(raw['name'], raw['executable'], tuple(params),
                      tuple((str(k), v) for k, v in parameters.items()),
-                     tuple(remaps.items()), raw['required'], enabled_by, i, process, nice)
+                     tuple(remaps.items()), raw['required'], enabled_by, i, process, nice,
+                     rt_priority)
 
 
 def _check_value(value: Any, source: str, key: str) -> None:
@@ -404,19 +426,20 @@ def _check_node(node: Any, names: set[str], source: str, key: str) -> None:
                          f'no node of that name in the graph ({", ".join(sorted(names))})')
 
 
-def _recording(raw: Any, entries: list[NodeEntry], source: str) -> dict:
+def _node_values(raw: Any, entries: list[NodeEntry], source: str, section: str) -> dict:
+    """Parse a section of node names to parameter values (``recording``, ``realtime_when``)."""
     if not isinstance(raw, dict):
-        raise GraphError(source, 'recording', f'expected a mapping of node names to parameter '
-                         f'overrides, got {raw!r}')
+        raise GraphError(source, section, f'expected a mapping of node names to parameter '
+                         f'values, got {raw!r}')
     names = {e.name for e in entries}
     out = {}
     for node, values in raw.items():
-        _check_node(node, names, source, f'recording.{node}')
+        _check_node(node, names, source, f'{section}.{node}')
         if not isinstance(values, dict) or not values:
-            raise GraphError(source, f'recording.{node}', f'expected a mapping of parameter '
+            raise GraphError(source, f'{section}.{node}', f'expected a mapping of parameter '
                              f'names to values, got {values!r}')
         for key, value in values.items():
-            _check_value(value, source, f'recording.{node}.{key}')
+            _check_value(value, source, f'{section}.{node}.{key}')
         out[node] = tuple((str(k), v) for k, v in values.items())
     return out
 
@@ -615,7 +638,7 @@ def plan(graph: Graph, options: LaunchOptions | None = None) -> tuple[NodeLaunch
                              f'{", ".join(sorted(launched))})')
         remaps[node].append((old, new))
 
-    out = []
+    resolved: dict[str, tuple[NodeEntry, tuple[str, ...], Any, dict[str, Any]]] = {}
     for entry in enabled:
         files, values = _file_values(entry, graph)
         overrides: dict[str, Any] = {}
@@ -624,10 +647,26 @@ def plan(graph: Graph, options: LaunchOptions | None = None) -> tuple[NodeLaunch
         for key, value, source, where, raw in pending:
             current = _lookup(values, key, entry, files, source, where)
             overrides[key] = coerce(value, current, source, where, raw)
-        out.append(NodeLaunch(entry.name, entry.executable, files, tuple(overrides.items()),
-                              entry.remaps + tuple(remaps[entry.name]), entry.required,
-                              entry.process, entry.nice))
-    return tuple(out)
+        resolved[entry.name] = (entry, files, values, overrides)
+    realtime = _runs_in_real_time(graph, resolved)
+    return tuple(NodeLaunch(entry.name, entry.executable, files, tuple(overrides.items()),
+                            entry.remaps + tuple(remaps[entry.name]), entry.required,
+                            entry.process, entry.nice, entry.rt_priority if realtime else 0)
+                 for entry, files, _, overrides in resolved.values())
+
+
+def _runs_in_real_time(graph: Graph, resolved: Mapping[str, tuple]) -> bool:
+    """Return whether the launched nodes' parameters meet the graph's ``realtime_when``."""
+    for node, pairs in graph.realtime_when.items():
+        if node not in resolved:
+            return False
+        entry, files, values, overrides = resolved[node]
+        for key, want in pairs:
+            have = overrides[key] if key in overrides else _lookup(
+                values, key, entry, files, graph.source, f'realtime_when.{node}.{key}')
+            if have != want:
+                return False
+    return True
 
 
 def processes(launches: Iterable[NodeLaunch], separate: bool = False) -> tuple[Launch, ...]:
@@ -700,24 +739,28 @@ def launch_nodes(graph: str | os.PathLike, values: Mapping[str, str]) -> list[di
     `values` are the ``ros2 launch`` argument strings. Each dict has ``package``,
     ``executable``, ``name`` for a single node (``exec_name`` for a container, whose nodes keep
     their own names), ``arguments`` for a container (its ``--node`` list), ``ros_arguments``
-    (the launcher's own, without the node rename that ``name`` does), ``prefix`` (``nice -n N``)
-    for a process with a niceness, ``output``,
+    (the launcher's own, without the node rename that ``name`` does), ``prefix`` (``nice -n N``
+    for a process with a niceness, ``chrt -f N`` for one with a real-time priority when this
+    machine grants it), ``output``,
     ``sigterm_timeout``/``sigkill_timeout`` (launch's names for the SIGINT and SIGTERM waits),
     ``additional_env`` when a domain id is given, and ``required`` (not a Node argument: the
     launch file turns it into an ``on_exit`` shutdown).
     """
     g = load_graph(graph)
     options = options_from_launch_arguments(values)
+    launches = processes(plan(g, options), options.separate)
+    rt_granted = any(launch.rt_priority for launch in launches) and rt_refusal() is None
     out = []
-    for launch in processes(plan(g, options), options.separate):
+    for launch in launches:
         kwargs: dict[str, Any] = {'package': PACKAGE, 'executable': launch.executable}
         if isinstance(launch, ProcessLaunch):
             kwargs.update(exec_name=launch.name, arguments=launch.container_arguments(),
                           ros_arguments=launch.ros_arguments())
         else:
             kwargs.update(name=launch.name, ros_arguments=launch.ros_arguments(node_rename=False))
-        if launch.nice:
-            kwargs['prefix'] = f'nice -n {launch.nice}'
+        prefix = launch_prefix(launch, rt_granted)
+        if prefix:
+            kwargs['prefix'] = prefix
         kwargs.update({
             'output': 'screen', 'sigterm_timeout': str(g.shutdown.sigint_timeout),
             'sigkill_timeout': str(g.shutdown.sigterm_timeout), 'required': launch.required})
@@ -792,11 +835,38 @@ def describe_exit(code: int) -> str:
     return f'exit code {code}'
 
 
-def child_preexec(nice: int = 0) -> Callable[[], None] | None:
-    """Return a child's preexec function: its niceness, and on Linux a SIGTERM on our death.
+def rt_refusal(priority: int = 1) -> str | None:
+    """Return why this machine refuses a SCHED_FIFO `priority` to our processes (None: granted).
+
+    Probed in a child process (this one's scheduling is left alone): root without the
+    CAP_SYS_NICE capability, or a user without an RLIMIT_RTPRIO, is refused.
+    """
+    if not hasattr(os, 'sched_setscheduler'):
+        return f'no SCHED_FIFO on {sys.platform}'
+    probe = subprocess.run([sys.executable, '-c', 'import os; os.sched_setscheduler(0, '
+                            f'os.SCHED_FIFO, os.sched_param({int(priority)}))'],
+                           capture_output=True, text=True)
+    if probe.returncode == 0:
+        return None
+    lines = probe.stderr.strip().splitlines()
+    return lines[-1] if lines else f'exit code {probe.returncode}'
+
+
+def launch_prefix(launch: Launch, rt_granted: bool) -> str:
+    """Return the command prefix of `launch` under ros2 launch: ``nice -n N``, ``chrt -f N``."""
+    if launch.nice:
+        return f'nice -n {launch.nice}'
+    if launch.rt_priority and rt_granted:
+        return f'chrt -f {launch.rt_priority}'
+    return ''
+
+
+def child_preexec(nice: int = 0, rt_priority: int = 0) -> Callable[[], None] | None:
+    """Return a child's preexec: its niceness or real-time priority; on Linux, our death's SIGTERM.
 
     Used for the node processes and by the programs that start a launcher (demo, escape-graph),
-    so that no process of a graph outlives whoever started it.
+    so that no process of a graph outlives whoever started it. A refused real-time priority
+    leaves the child on normal scheduling (the launcher reports it: `Launcher._start_all`).
     """
     prctl = None
     if sys.platform.startswith('linux'):
@@ -805,7 +875,7 @@ def child_preexec(nice: int = 0) -> Callable[[], None] | None:
             prctl = ctypes.CDLL(None, use_errno=True).prctl
         except (OSError, AttributeError):
             prctl = None
-    if prctl is None and not nice:
+    if prctl is None and not nice and not rt_priority:
         return None
     parent = os.getpid()
     pr_set_pdeathsig = 1  # <linux/prctl.h>
@@ -813,12 +883,24 @@ def child_preexec(nice: int = 0) -> Callable[[], None] | None:
     def preexec() -> None:
         if nice:
             os.nice(nice)
+        if rt_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            except OSError:
+                pass
         if prctl is not None:
             prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
             if os.getppid() != parent:  # the launcher died before prctl took effect
                 os._exit(1)
 
     return preexec
+
+
+def _is_fifo(pid: int) -> bool:
+    try:
+        return os.sched_getscheduler(pid) == os.SCHED_FIFO
+    except OSError:
+        return False
 
 
 @dataclass
@@ -966,7 +1048,8 @@ class Launcher:
             try:
                 proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, env=self.env, process_group=0,
-                                        preexec_fn=child_preexec(launch.nice), close_fds=True)
+                                        preexec_fn=child_preexec(launch.nice, launch.rt_priority),
+                                        close_fds=True)
             except OSError as exc:
                 self.log(f'cannot start {launch.name} ({cmd[0]}): {exc}')
                 return False
@@ -980,6 +1063,9 @@ class Launcher:
             self.children.append(child)
             what = launch.name if isinstance(launch, NodeLaunch) else launch.describe()
             nice = f', nice {launch.nice}' if launch.nice else ''
+            if launch.rt_priority:
+                nice = f', SCHED_FIFO {launch.rt_priority}' if _is_fifo(proc.pid) else (
+                    f'; SCHED_FIFO {launch.rt_priority} refused, normal scheduling')
             self.log(f'started {what} (pid {proc.pid}{nice}): {shlex.join(cmd)}')
         return True
 
@@ -1137,9 +1223,10 @@ def run(args: argparse.Namespace) -> int:
         env['ROS_DOMAIN_ID'] = str(args.domain_id)
     if args.dry_run:
         prefix = f'ROS_DOMAIN_ID={args.domain_id} ' if args.domain_id is not None else ''
+        rt_granted = any(launch.rt_priority for launch in launches) and rt_refusal() is None
         for launch in launches:
-            nice = f'nice -n {launch.nice} ' if launch.nice else ''
-            sys.stdout.write(prefix + nice + shlex.join(launch.command(
+            nice = launch_prefix(launch, rt_granted)
+            sys.stdout.write(prefix + (nice + ' ' if nice else '') + shlex.join(launch.command(
                 executables[launch.name] or launch.executable)) + '\n')
     for launch in missing:
         sys.stderr.write(

@@ -25,24 +25,28 @@ nodes:
     params: [hardware.yaml]
     parameters: {use_sim_time: false}
     required: true            # the robot's firmware cuts the motors when commands stop
+    rt_priority: 5            # the robot emulator runs at 10 (test/, bench/link.py)
   - name: marg_fusion_node
     executable: marg_fusion_node
     process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: false}
     required: true
+    rt_priority: 5
   - name: position_fusion_node
     executable: position_fusion_node
     process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: false}
     required: true
+    rt_priority: 5
   - name: controller_node
     executable: controller_node
     process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: false}
     required: true
+    rt_priority: 5
   - name: policy_node
     executable: policy_node
     process: flight_stack
@@ -50,3 +54,4 @@ nodes:
     parameters: {use_sim_time: false}
     # Not required: the controller drops a stale residual and flies on the nominal law.
     required: false
+    rt_priority: 5

@@ -10,6 +10,11 @@
 #   enabled_by  the node starts only with this launcher flag (record: --record)
 #   nice        niceness added to the process (0-19, default 0): the recorder yields the CPU to
 #               the flight when both cores are busy (a real-time flight must not wait for its log)
+#   rt_priority SCHED_FIFO priority of the process (1-99, default 0: normal scheduling) while the
+#               graph runs in real time (realtime_when), as a flight computer runs its control
+#               loop; where the machine refuses it, the launcher says so and runs it normally.
+#               Measured (README, bench/graph.py): on 2 cores shared with an observer, the plant
+#               and the stack at normal priority came late on 5-30 % of real-time ticks
 #   process     nodes naming the same process run in one node_container process, on one
 #               executor (flapping_flight/nodes/container.py); `launch --separate` ignores it.
 #               The flight stack shares one: its 500 Hz messages never leave the process, which
@@ -28,6 +33,12 @@ options:
     sim_node: node.seed
   bag:
     recorder_node: recorder.output
+# The node parameter values under which this graph runs in real time: the nodes' rt_priority
+# applies only then (lockstep has no deadline, and at real-time priority it would take both
+# cores from everything else on the machine).
+realtime_when:
+  sim_node:
+    node.mode: realtime
 # Node parameters set while the recorder runs (--record, --bag). A lockstep graph outruns the
 # wall clock (2-3x here) and a bag must not lose what it was started for: recorded, the plant
 # paces itself to real time, where the recorder keeps up with margin (bench/bags.py: 7x).
@@ -48,24 +59,28 @@ nodes:
     params: [vehicle.yaml, sim.yaml, sim_node.yaml]
     parameters: {use_sim_time: false}   # publishes /clock
     required: true
+    rt_priority: 5
   - name: marg_fusion_node
     executable: marg_fusion_node
     process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: true}
     required: true
+    rt_priority: 5
   - name: position_fusion_node
     executable: position_fusion_node
     process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: true}
     required: true
+    rt_priority: 5
   - name: controller_node
     executable: controller_node
     process: flight_stack
     params: [stack.yaml]
     parameters: {use_sim_time: true}
     required: true
+    rt_priority: 5
   - name: policy_node
     executable: policy_node
     process: flight_stack
@@ -73,3 +88,4 @@ nodes:
     parameters: {use_sim_time: true}
     # Not required: the controller drops a stale residual and flies on the nominal law.
     required: false
+    rt_priority: 5

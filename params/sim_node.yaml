@@ -7,6 +7,8 @@ sim_node:
     node:
       schema_version: 1
       lockstep_max_rtf: 0.0       # lockstep at most this many sim s per wall s (0: as fast as it goes)
-      # Real time: when this process itself falls this far behind the wall clock (a stall), the
-      # plant slips (sim time pauses, counted as `slips`) instead of catching up in a burst.
-      realtime_max_lag: 0.006     # s, 3 ticks
+      # Real time: when a tick of this process starts this far behind the wall clock (a stall),
+      # the plant slips (sim time pauses, counted as `slips`) instead of catching up in a burst
+      # whose ticks the stack has had no time to answer (half a tick: a tick this late leaves
+      # the stack 1.5 periods minus the plant's own work to answer, measured 0.4-0.8 ms).
+      realtime_max_lag: 0.001     # s

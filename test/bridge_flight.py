@@ -240,9 +240,8 @@ def _rt_option() -> list[str]:
     competes with the graph and stalls for tens of ms under normal scheduling (a stall the
     bridge would rightly report as a link loss).
     """
-    probe = subprocess.run([sys.executable, '-c', 'import os; os.sched_setscheduler(0, '
-                            'os.SCHED_FIFO, os.sched_param(1))'], capture_output=True)
-    return ['--rt-priority', str(RT_PRIORITY)] if probe.returncode == 0 else []
+    from flapping_flight.bringup import rt_refusal
+    return ['--rt-priority', str(RT_PRIORITY)] if rt_refusal(RT_PRIORITY) is None else []
 
 
 def fly(link: str, cut: bool, escape: bool = False) -> None:

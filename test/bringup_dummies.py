@@ -56,6 +56,9 @@ signal.signal(signal.SIGINT, on_signal)
 signal.signal(signal.SIGTERM, on_signal)
 print(values['banner'] + ' from ' + name, flush=True)
 print(name + ' niceness ' + str(os.nice(0)), flush=True)
+print(name + ' scheduler ' + ('fifo ' + str(os.sched_getparam(0).sched_priority)
+                              if os.sched_getscheduler(0) == os.SCHED_FIFO else 'other'),
+      flush=True)
 print(name + ' warning on stderr', file=sys.stderr, flush=True)
 with open(os.path.join(log_dir, name + '.pid.tmp'), 'w') as f:
     f.write(str(os.getpid()))
@@ -96,7 +99,7 @@ def make_dummies(tmp: Path) -> dict[str, str]:
 
 def write_graph(tmp: Path, nodes: list[dict], sigint_timeout: float = 2.0,
                 sigterm_timeout: float = 2.0, name: str = 'graph.yaml') -> Path:
-    """Write a graph description of dummy nodes; each dict: name, required, parameters, nice."""
+    """Write a graph of dummy nodes; each dict: name, required, parameters, nice, rt_priority."""
     lines = ['schema_version: 1', 'graph: dummies', 'shutdown:',
              f'  sigint_timeout: {sigint_timeout}', f'  sigterm_timeout: {sigterm_timeout}',
              'nodes:']
@@ -105,8 +108,9 @@ def write_graph(tmp: Path, nodes: list[dict], sigint_timeout: float = 2.0,
                   f'    executable: {node.get("executable", "dummy")}',
                   f'    params: [{tmp / "dummy.yaml"}]',
                   f'    required: {"true" if node.get("required", True) else "false"}']
-        if 'nice' in node:
-            lines.append(f'    nice: {node["nice"]}')
+        for key in ('nice', 'rt_priority'):
+            if key in node:
+                lines.append(f'    {key}: {node[key]}')
         params = node.get('parameters', {})
         if params:
             lines.append('    parameters:')

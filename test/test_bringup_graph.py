@@ -70,6 +70,32 @@ def test_hardware_graph_swaps_the_plant_and_runs_on_wall_time() -> None:
         plan(hw, LaunchOptions(seed=1))
 
 
+def test_real_time_priority_applies_only_while_the_graph_runs_in_real_time() -> None:
+    sim, hw = load_graph('sim'), load_graph('hardware')
+    flight = {'sim_node', *STACK, 'policy_node'}
+    assert {n.name for n in sim.nodes if n.rt_priority > 0} == flight
+    assert sim.entry('recorder_node').rt_priority == 0
+    # Lockstep (the default) has no deadline: normal scheduling for every process.
+    assert all(launch.rt_priority == 0 for launch in bringup.processes(plan(sim)))
+    for options in (LaunchOptions(mode='realtime'),
+                    LaunchOptions(sets=('sim_node.node.mode=realtime',))):
+        by_name = {launch.name: launch for launch in bringup.processes(plan(sim, options))}
+        assert by_name['sim_node'].rt_priority == sim.entry('sim_node').rt_priority
+        assert by_name['flight_stack'].rt_priority == max(
+            sim.entry(n).rt_priority for n in flight - {'sim_node'})
+    # The robot is always real time; the recorder stays niced, never real-time.
+    hw_launches = {launch.name: launch for launch in bringup.processes(plan(
+        hw, LaunchOptions(record=True)))}
+    assert hw_launches['hardware_bridge_node'].rt_priority > 0
+    assert hw_launches['flight_stack'].rt_priority > 0
+    assert hw_launches['recorder_node'].rt_priority == 0 and hw_launches['recorder_node'].nice
+    # Under ros2 launch the priority is a chrt prefix, only where the machine grants it.
+    stack = hw_launches['flight_stack']
+    assert bringup.launch_prefix(stack, True) == f'chrt -f {stack.rt_priority}'
+    assert bringup.launch_prefix(stack, False) == ''
+    assert bringup.launch_prefix(hw_launches['recorder_node'], True) == 'nice -n 10'
+
+
 def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> None:
     bag = tmp_path / 'run.mcap'
     launches = {launch.name: launch for launch in plan(load_graph('sim'), LaunchOptions(
@@ -231,6 +257,13 @@ def _edit(change) -> dict:
      'also a node name'),
     (lambda d: d['nodes'][1].update(nice=20), 'nodes[1].nice', 'integer 0..19'),
     (lambda d: d['nodes'][1].update(nice=True), 'nodes[1].nice', 'integer 0..19'),
+    (lambda d: d['nodes'][1].update(rt_priority=100), 'nodes[1].rt_priority', 'integer 0..99'),
+    (lambda d: d['nodes'][1].update(rt_priority='high'), 'nodes[1].rt_priority',
+     'integer 0..99'),
+    (lambda d: d['nodes'][1].update(rt_priority=5, nice=3), 'nodes[1].rt_priority',
+     'not both'),
+    (lambda d: d.update(realtime_when={'plant': {'node.mode': 'realtime'}}),
+     'realtime_when.plant', 'no node of that name'),
     (lambda d: d.update(recording={'plant': {'node.seed': 1}}), 'recording.plant',
      'no node of that name'),
     (lambda d: d.update(recording={'sim_node': {'node.seed': {'a': 1}}}),

@@ -63,6 +63,29 @@ def test_nice_lowers_the_priority_of_that_node_only(dummies) -> None:
     assert re.search(r'started logger \(pid \d+, nice 7\)', err), err
 
 
+def test_rt_priority_runs_that_node_sched_fifo_where_granted(dummies) -> None:
+    from flapping_flight.bringup import rt_refusal
+    tmp, env = dummies
+    graph = write_graph(tmp, [{'name': 'flight', 'rt_priority': 3}, {'name': 'logger'}])
+    proc = start_launcher(graph, env)
+    pids = {}
+    try:
+        pids = wait_for_pids(tmp / 'logs', ['flight', 'logger'])
+        code, out, err, _ = stop(proc, signal.SIGINT)
+    finally:
+        kill_all(proc, pids)
+    assert code == 0, err
+    assert '[logger] logger scheduler other' in out.splitlines()
+    refused = rt_refusal(3)
+    if refused is None:
+        assert '[flight] flight scheduler fifo 3' in out.splitlines()
+        assert re.search(r'started flight \(pid \d+, SCHED_FIFO 3\)', err), err
+    else:   # a machine that refuses it: said so, and the node runs anyway
+        assert '[flight] flight scheduler other' in out.splitlines()
+        assert re.search(r'started flight \(pid \d+; SCHED_FIFO 3 refused, normal scheduling\)',
+                         err), err
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_every_child_with_sigint_and_exits_zero(dummies, sig) -> None:
     tmp, env = dummies

@@ -99,6 +99,46 @@ def test_coroutine_callbacks_and_entities_added_while_spinning(node) -> None:
 
 
 @pytest.mark.ros
+def test_paced_spin_runs_a_node_on_its_deadlines_after_taking_what_has_come(node) -> None:
+    """The runner's paced spin (sim_node in real time): one thread, deadlines on the wall clock.
+
+    Each run publishes a number; the subscription callback runs in the same thread, between
+    runs, so by the next run but one every earlier number has been taken, and the runs keep
+    their period on average.
+    """
+    from flapping_flight.nodes import runner
+    from std_msgs.msg import Int32
+    n, executor = node
+    period, runs = 0.02, 50
+    got, seen_at_run, times = [], [], []
+    pub = n.create_publisher(Int32, 'paced', 100)
+    n.create_subscription(Int32, 'paced', lambda m: got.append(m.data), 100)
+
+    class Paced:
+        due = time.monotonic() + 0.2   # discovery of the node's own subscription
+
+        def next_due(self):
+            return self.due if len(times) < runs else None
+
+        def run_due(self):
+            times.append(time.monotonic())
+            seen_at_run.append(list(got))
+            pub.publish(Int32(data=len(times)))
+            self.due += period
+            if len(times) == runs:
+                rclpy.try_shutdown(context=executor.context)
+
+    watchdog = n.create_timer(WAIT, lambda: rclpy.try_shutdown(context=executor.context))
+    runner._spin(executor, [Paced()])
+    watchdog.cancel()
+    assert len(times) == runs, 'timed out'
+    mean = (times[-1] - times[0]) / (runs - 1)
+    assert mean == pytest.approx(period, rel=0.05)
+    for k in range(2, runs):   # run k+1 sees every number published up to run k-1
+        assert seen_at_run[k][:k - 1] == list(range(1, k)), k
+
+
+@pytest.mark.ros
 def test_an_idle_executor_sleeps(node) -> None:
     n, executor = node
     n.create_timer(0.1, lambda: None)

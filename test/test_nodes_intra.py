@@ -122,6 +122,16 @@ def test_local_messages_arrive_in_the_wake_up_that_published_them_once_each(grap
     once = producer.create_timer(0.01, publish_then_later)
     _spin_until(proc.executor, lambda: seen_by_later)
     assert seen_by_later == [999]
+    # One job per drain: work handed over together (the stack's 1 Hz diagnostics fall due on
+    # one tick) is spread over the following drains, in order, never run in one.
+    jobs = []
+    for k in range(3):
+        consumer.run_later(jobs.append, k)
+    intra.drain()
+    assert jobs == [0]
+    intra.drain()
+    intra.drain()
+    assert jobs == [0, 1, 2]
     assert all(stamp > 0 for _, stamp in with_info)
     # DDS still carries every message to another process.
     end = time.monotonic() + WAIT

@@ -136,9 +136,15 @@ class IntraProcess:
         pub.publish = publish
 
     def drain(self) -> None:
-        """Deliver the queued messages in-process, in publication order; then run `later`."""
+        """Deliver the queued messages in-process, in publication order; then one `later` job.
+
+        One job per drain, the rest at the next ones (a drain follows every callback): the
+        four nodes' 1 Hz diagnostics fall due on one tick, 0.3-0.6 ms each (measured), and
+        together they held the next tick's chain up by about 2 ms.
+        """
         queue, work = self._queue, self._later
-        while queue or work:
+        ran = False
+        while queue or (work and not ran):
             while queue:
                 inbox, buf = queue.popleft()
                 if inbox.with_info:
@@ -148,12 +154,13 @@ class IntraProcess:
                                          'reception_sequence_number': 0})
                 else:
                     inbox.callback(buf)
-            if work:
+            if work and not ran:
+                ran = True
                 fn, args = work.pop(0)
                 fn(*args)
 
     def later(self, work: Callable[..., Any], *args: Any) -> None:
-        """Run ``work(*args)`` at the end of the current `drain`, after the deliveries."""
+        """Run ``work(*args)`` at the end of a `drain`, after its deliveries (one job a drain)."""
         self._later.append((work, args))
 
     def check(self, now: float | None = None, force: bool = False) -> list[str]:

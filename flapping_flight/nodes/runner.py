@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from typing import Any, Callable, Sequence
 
 from .params import ParameterFileError
@@ -41,7 +42,7 @@ def make_executor(context: Any = None) -> Any:
     return TickExecutor(context=context)
 
 
-def _spin(executor: Any) -> None:
+def _spin(executor: Any, paced: Sequence[Any] = ()) -> None:
     """Spin until shutdown, riding out rclpy 7.1.6's failed take on a signal.
 
     A SIGINT/SIGTERM that lands inside ``take_message`` turns into ``RuntimeError: Unable to
@@ -50,11 +51,39 @@ def _spin(executor: Any) -> None:
     """
     for attempt in range(_SIGNAL_RETRIES + 1):
         try:
-            executor.spin()
+            if paced:
+                _spin_paced(executor, paced)
+            else:
+                executor.spin()
             return
         except RuntimeError as exc:
             if 'Unable to convert call argument' not in str(exc) or attempt == _SIGNAL_RETRIES:
                 raise
+
+
+def _spin_paced(executor: Any, paced: Sequence[Any]) -> None:
+    """Spin, and run each paced node's `run_due` when its `next_due` wall time has come.
+
+    A node paced to the wall clock (sim_node in real time) gets its deadlines from the thread
+    that runs its callbacks: the executor waits for messages until the earliest deadline, then
+    takes what has come by then (one wait without timeout) and runs the due node. One thread,
+    so a callback never waits for the GIL behind the paced work, nor the other way round.
+    """
+    from .executor import SHUTDOWN_CHECK
+    context = executor.context
+    while context.ok():
+        dues = [(due, node) for node in paced if (due := node.next_due()) is not None]
+        now = time.monotonic()
+        if not dues:
+            executor.spin_once(timeout_sec=SHUTDOWN_CHECK)
+            continue
+        due, node = min(dues, key=lambda d: d[0])
+        if due > now:
+            executor.spin_once(timeout_sec=min(due - now, SHUTDOWN_CHECK))
+            if time.monotonic() < due:
+                continue
+        executor.spin_once(timeout_sec=0.0)
+        node.run_due()
 
 
 def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> int:
@@ -94,7 +123,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         for node in nodes:
             executor.add_node(node)
         try:
-            _spin(executor)
+            _spin(executor, [node for node in nodes if hasattr(node, 'next_due')])
         finally:
             executor.shutdown()
     except ParameterFileError as exc:

@@ -13,11 +13,16 @@ during tick k answers the data up to t_(k-1), so the plant integrates while the 
 ``node.command_timeout`` wall seconds the node logs it and runs on in real time with the
 ``node.command_loss`` policy until commands return.
 
-Real time: a thread paces ticks to the wall clock and applies, on the same pipelined schedule,
-the command answering the data it needs, or the newest older one when that has not come (a
-late tick); a command older than ``node.realtime_stale`` counts as lost. When the thread itself
-falls more than ``node.realtime_max_lag`` behind (its process stalled), the plant slips
-(counted in ``slips``) rather than integrating a burst of ticks no command could answer.
+Real time: ticks are paced to the wall clock and apply, on the same pipelined schedule, the
+command answering the data they need, or the newest older one when that has not come (a late
+tick); a command older than ``node.realtime_stale`` counts as lost. When the node falls more
+than ``node.realtime_max_lag`` behind (its process stalled), the plant slips (counted in
+``slips``) rather than integrating a burst of ticks no command could answer. The pacing runs
+in the executor's own thread (`flapping_flight.nodes.runner` waits for messages until the next
+tick is due, takes what has come, then calls `SimNode.run_due`): with a pacing thread beside
+the executor the two fought for the GIL, and the command callback waited behind the plant's
+integration (measured: the sim received commands a median 1.0 ms, p90 2.7 ms after it had
+published the data they answer, and 8-30 % of the ticks were late).
 """
 
 from __future__ import annotations
@@ -111,7 +116,8 @@ class SimNode(Node):
         self._started = False
         self._seen_controller = None
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._pacing = False        # ticks paced to the wall clock (realtime, or commands lost)
+        self._next_due = 0.0        # time.monotonic() at which the next paced tick is due
         self._diag_wall = time.monotonic()
         self._diag_sim = 0.0
         self._next_diag = 0.0
@@ -168,6 +174,7 @@ class SimNode(Node):
             if self.command_lost:
                 self.get_logger().info(f'{WINGBEAT_CMD.name} is back: lockstep resumes')
                 self.command_lost = False
+                self._pacing = False
         if self._started:
             self._advance_safely()
 
@@ -296,8 +303,7 @@ class SimNode(Node):
             self._started = True
             self.get_logger().info('controller seen: starting the plant')
             if cfg.mode == 'realtime':
-                self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
-                self._thread.start()
+                self._start_pacing()
             else:
                 self._advance_safely()
             return
@@ -312,8 +318,7 @@ class SimNode(Node):
                 f'no {WINGBEAT_CMD.name} answering t={waiting_for:.3f} s within '
                 f'{cfg.command_timeout} s: running on in real time with {cfg.command_loss} '
                 f'until commands return')
-            self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
-            self._thread.start()
+            self._start_pacing()
 
     def _realtime_command(self) -> tuple[np.ndarray, float, bool]:
         """Return (command, its stamp, late) for the next real-time tick (-1 stamp: none yet).
@@ -336,49 +341,57 @@ class SimNode(Node):
     def _loss_command(self) -> np.ndarray:
         return self.last_cmd.copy() if self._node.value.command_loss == 'hold' else np.zeros(4)
 
-    def _realtime_loop(self) -> None:
-        """Pace ticks to the wall clock (realtime mode, or lockstep while commands are lost)."""
+    def _start_pacing(self) -> None:
+        self._pacing = True
+        self._next_due = time.monotonic()
+
+    def next_due(self) -> float | None:
+        """Return the time.monotonic() at which `run_due` must run next (None: not pacing)."""
+        return self._next_due if self._pacing and not self._stop.is_set() else None
+
+    def run_due(self) -> None:
+        """Integrate one tick paced to the wall clock (realtime, or lockstep with commands lost).
+
+        The runner calls it once `next_due` has passed, after taking the messages that have
+        come by then.
+        """
         cfg = self._node.value
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            with self._lock:
-                if cfg.mode == 'lockstep' and not self.command_lost:
-                    self._wait_since = time.monotonic()
-                    break
-                if cfg.mode == 'lockstep':
-                    cmd = self._loss_command()
-                    self.counters['lost_ticks'] += 1
-                else:
-                    cmd, stamp, late = self._realtime_command()
-                    now = self.plant.t + self._time_offset
-                    if stamp < 0.0 or now - stamp > cfg.realtime_stale:
-                        cmd = self._loss_command() if stamp >= 0.0 else np.zeros(4)
-                        if stamp >= 0.0:
-                            self.counters['lost_ticks'] += 1
-                    elif late:
-                        self.counters['late_commands'] += 1
-                try:
-                    self._integrate(cmd)
-                except _Stopped:
-                    return
-            next_t += self.period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -cfg.realtime_max_lag:
-                # This process fell behind (a stall of its own, not of the stack): slip, as a
-                # simulator below real time does, rather than integrate a burst of ticks that
-                # no command can answer (which the stale rule would turn into motors off).
-                next_t = time.monotonic()
-                self.counters['slips'] += 1
-        if cfg.mode == 'lockstep':
-            self._advance_safely()
+        start = time.monotonic()
+        if start - self._next_due > cfg.realtime_max_lag:
+            # This process fell behind (a stall of its own, not of the stack): slip, as a
+            # simulator below real time does, rather than integrate a burst of ticks that no
+            # command can answer yet. The schedule restarts from this tick, so the next ones
+            # leave the stack its whole period again.
+            self._next_due = start
+            self.counters['slips'] += 1
+        with self._lock:
+            if cfg.mode == 'lockstep' and not self.command_lost:
+                self._pacing = False
+                self._wait_since = time.monotonic()
+                return
+            if cfg.mode == 'lockstep':
+                cmd = self._loss_command()
+                self.counters['lost_ticks'] += 1
+            else:
+                cmd, stamp, late = self._realtime_command()
+                now = self.plant.t + self._time_offset
+                if stamp < 0.0 or now - stamp > cfg.realtime_stale:
+                    cmd = self._loss_command() if stamp >= 0.0 else np.zeros(4)
+                    if stamp >= 0.0:
+                        self.counters['lost_ticks'] += 1
+                elif late:
+                    self.counters['late_commands'] += 1
+            try:
+                self._integrate(cmd)
+            except _Stopped:
+                self._pacing = False
+                return
+        self._next_due += self.period
 
     def close(self) -> None:
-        """Stop the real-time thread."""
+        """Stop pacing."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+        self._pacing = False
 
 
 def _shift(sample, offset: float):
