@@ -3,7 +3,8 @@
 Three processes, as in a flight: the robot emulator (``flapping-flight emulate-robot``, the
 MuJoCo plant in real time; at real-time priority when this process may grant it, as the robot
 is a microcontroller of its own), hardware_bridge_node (run in this process, on its own executor
-thread), and a stand-in controller (this script with ``--stand-in``) that subscribes
+thread; at the SCHED_FIFO priority the hardware graph gives it, where granted), and a stand-in
+controller (at the flight stack's priority) (this script with ``--stand-in``) that subscribes
 ``imu/data_raw`` and answers every second sample with a stamped ``wingbeat_cmd``, as the
 stack's 500 Hz controller does. Both spin the graph's executor (`runner.make_executor`, the
 TickExecutor) and take and publish their 500 Hz-1 kHz messages as bytes (`wire`), as the
@@ -82,13 +83,23 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.setdefault('ROS_DOMAIN_ID', DOMAIN)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    from flapping_flight.bringup import load_graph, rt_refusal
+    granted = rt_refusal(EMULATOR_RT) is None
+    if granted:
+        # The bridge and the stand-in controller at the priorities the hardware graph gives the
+        # bridge and the flight stack (params/graph_hardware.yaml rt_priority), set before
+        # rclpy starts its threads, which inherit it.
+        graph = load_graph('hardware')
+        node = 'controller_node' if args.stand_in is not None else 'hardware_bridge_node'
+        priority = graph.entry(node).rt_priority
+        if priority:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     if args.stand_in is not None:
         stand_in(args.stand_in)
         return
     total = WARMUP_S + args.seconds
     bin_dir = Path(sys.executable).parent
-    from flapping_flight.bringup import rt_refusal
-    rt = ['--rt-priority', str(EMULATOR_RT)] if rt_refusal(EMULATOR_RT) is None else []
+    rt = ['--rt-priority', str(EMULATOR_RT)] if granted else []
     emulator = subprocess.Popen(
         [str(bin_dir / 'flapping-flight'), 'emulate-robot', '--url',
          f'udpin://127.0.0.1:{PORT}', '--duration', str(total + 10.0), *rt],
