@@ -20,17 +20,23 @@ def dummies(tmp_path: Path) -> tuple[Path, dict[str, str]]:
     return tmp_path, make_dummies(tmp_path)
 
 
+def _run_until_sigint(graph, env, tmp, names):
+    """Launch `graph`, wait for every named dummy, stop with SIGINT; return (code, out, err)."""
+    proc = start_launcher(graph, env)
+    pids = {}
+    try:
+        pids = wait_for_pids(tmp / 'logs', names)
+        code, out, err, _ = stop(proc, signal.SIGINT)
+    finally:
+        kill_all(proc, pids)
+    return code, out, err
+
+
 def test_output_is_prefixed_and_forwarded_per_stream(dummies) -> None:
     tmp, env = dummies
     graph = write_graph(tmp, [{'name': 'alpha'},
                               {'name': 'beta', 'parameters': {'dummy.banner': 'hi there'}}])
-    proc = start_launcher(graph, env)
-    pids = {}
-    try:
-        pids = wait_for_pids(tmp / 'logs', ['alpha', 'beta'])
-        code, out, err, _ = stop(proc, signal.SIGINT)
-    finally:
-        kill_all(proc, pids)
+    code, out, err = _run_until_sigint(graph, env, tmp, ['alpha', 'beta'])
     assert code == 0, err
     out_lines, err_lines = out.splitlines(), err.splitlines()
     assert '[alpha] hello from alpha' in out_lines
@@ -49,13 +55,7 @@ def test_nice_lowers_the_priority_of_that_node_only(dummies) -> None:
     import os
     tmp, env = dummies
     graph = write_graph(tmp, [{'name': 'flight'}, {'name': 'logger', 'nice': 7}])
-    proc = start_launcher(graph, env)
-    pids = {}
-    try:
-        pids = wait_for_pids(tmp / 'logs', ['flight', 'logger'])
-        code, out, err, _ = stop(proc, signal.SIGINT)
-    finally:
-        kill_all(proc, pids)
+    code, out, err = _run_until_sigint(graph, env, tmp, ['flight', 'logger'])
     assert code == 0, err
     base = os.nice(0)
     assert f'[flight] flight niceness {base}' in out.splitlines()
@@ -67,13 +67,7 @@ def test_rt_priority_runs_that_node_sched_fifo_where_granted(dummies) -> None:
     from flapping_flight.bringup import rt_refusal
     tmp, env = dummies
     graph = write_graph(tmp, [{'name': 'flight', 'rt_priority': 3}, {'name': 'logger'}])
-    proc = start_launcher(graph, env)
-    pids = {}
-    try:
-        pids = wait_for_pids(tmp / 'logs', ['flight', 'logger'])
-        code, out, err, _ = stop(proc, signal.SIGINT)
-    finally:
-        kill_all(proc, pids)
+    code, out, err = _run_until_sigint(graph, env, tmp, ['flight', 'logger'])
     assert code == 0, err
     assert '[logger] logger scheduler other' in out.splitlines()
     refused = rt_refusal(3)
