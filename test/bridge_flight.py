@@ -43,6 +43,9 @@ START_TIMEOUT = 60.0         # s, graph up, aligned and accepting takeoff
 CLIMB_TIMEOUT = 15.0         # s, takeoff to HOVER
 TRIGGER_TIMEOUT = 10.0       # s, escape/trigger asked again until the hover is judged stable
 RT_PRIORITY = 10             # SCHED_FIFO priority of the emulator, when permitted
+SENTINEL_PRIORITY = 50       # SCHED_FIFO priority of the stall sentinels, above every process
+MACHINE_STALL = 0.02         # s: a sentinel woken this late saw its CPU taken from the machine
+MACHINE_RETRIES = 2          # flights flown again after a failure during a machine stall
 SEQ = load_stack_config().controller.reference.sequencer
 #: A supervisor mode change, as controller_node logs it (through the launcher's prefix).
 MODE_LINE = r'\[controller_node\].*mode (\w+) at t='
@@ -244,9 +247,89 @@ def _rt_option() -> list[str]:
     return ['--rt-priority', str(RT_PRIORITY)] if rt_refusal(RT_PRIORITY) is None else []
 
 
+SENTINEL = """
+import os, sys, time
+cpu, priority, limit = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+os.sched_setaffinity(0, {cpu})
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+print('sentinel up', flush=True)
+due = time.monotonic()
+while True:
+    due += 0.001
+    delay = due - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+    late = time.monotonic() - due
+    if late > limit:
+        print(f'stall {time.time() - late:.3f} {late:.4f}', flush=True)
+        due = time.monotonic()
+"""
+
+
+class Sentinels:
+    """One process per CPU, pinned, at the highest real-time priority, waking every 1 ms.
+
+    Nothing on the machine can delay them but the machine itself (the hypervisor taking the
+    virtual CPU, an interrupt storm): a sentinel woken `MACHINE_STALL` late saw that CPU stop
+    for everyone. On a real robot the firmware runs on a microcontroller of its own; here the
+    emulated robot, the bridge and the stack stop together, and a stop longer than the
+    command age limit can end in the robot's watchdog cut whatever the stack does. Without
+    the SCHED_FIFO grant there are no sentinels, and nothing counts as a machine stall.
+    """
+
+    def __init__(self, env: dict[str, str]) -> None:
+        from flapping_flight.bringup import rt_refusal
+        self.procs: list[Process] = []
+        if rt_refusal(SENTINEL_PRIORITY) is not None or not hasattr(os, 'sched_getaffinity'):
+            return
+        for cpu in sorted(os.sched_getaffinity(0)):
+            self.procs.append(Process([sys.executable, '-c', SENTINEL, str(cpu),
+                                       str(SENTINEL_PRIORITY), str(MACHINE_STALL)], env))
+        for proc in self.procs:
+            proc.wait_for('sentinel up', 10.0)
+
+    def stalls(self) -> list[tuple[float, float]]:
+        """Return the machine stalls seen so far: (wall time it began, seconds)."""
+        out = []
+        for proc in self.procs:
+            for line in list(proc.lines):
+                if line.startswith('stall '):
+                    _, start, length = line.split()
+                    out.append((float(start), float(length)))
+        return sorted(out)
+
+    def close(self) -> None:
+        for proc in self.procs:
+            if proc.proc.poll() is None:
+                proc.stop(signal.SIGTERM, timeout=5.0)
+
+
 def fly(link: str, cut: bool, escape: bool = False) -> None:
-    """Arm, take off, hover 10 s; then optionally cut the link or trigger the escape."""
+    """Fly `_fly_once`; again (`MACHINE_RETRIES` at most) only after a machine stall.
+
+    A failed flight is flown again only when the `Sentinels` saw the machine itself stall
+    during it, and stderr says so; any other failure fails at once.
+    """
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID))
+    for attempt in range(MACHINE_RETRIES + 1):
+        sentinels = Sentinels(env)
+        try:
+            _fly_once(link, cut, escape, env)
+            return
+        except AssertionError as exc:
+            stalls = sentinels.stalls()
+            if not stalls or attempt == MACHINE_RETRIES:
+                raise
+            sys.stderr.write(f'flight {attempt + 1} failed ({str(exc).splitlines()[0][:200]}) '
+                             f'while the machine stalled: ' + ', '.join(
+                                 f'{length * 1e3:.0f} ms at {start:.3f}'
+                                 for start, length in stalls) + '; flying again\n')
+        finally:
+            sentinels.close()
+
+
+def _fly_once(link: str, cut: bool, escape: bool, env: dict[str, str]) -> None:
+    """Arm, take off, hover 10 s; then optionally cut the link or trigger the escape."""
     processes: list[Process] = []
     monitor = Monitor()
     try:
