@@ -320,7 +320,8 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
             stalls = sentinels.stalls()
             if not stalls or attempt == MACHINE_RETRIES:
                 raise
-            sys.stderr.write(f'flight {attempt + 1} failed ({str(exc).splitlines()[0][:200]}) '
+            what = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+            sys.stderr.write(f'flight {attempt + 1} failed ({what}) '
                              f'while the machine stalled: ' + ', '.join(
                                  f'{length * 1e3:.0f} ms at {start:.3f}'
                                  for start, length in stalls) + '; flying again\n')
