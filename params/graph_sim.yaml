@@ -13,8 +13,9 @@
 #   rt_priority SCHED_FIFO priority of the process (1-99, default 0: normal scheduling) while the
 #               graph runs in real time (realtime_when), as a flight computer runs its control
 #               loop; where the machine refuses it, the launcher says so and runs it normally.
-#               Measured (README, bench/graph.py): on 2 cores shared with an observer, the plant
-#               and the stack at normal priority came late on 5-30 % of real-time ticks
+#               Measured (README, bench/graph.py, session 6): on 2 cores shared with an observer,
+#               with the plant and the stack at normal priority 5-30 % of the real-time ticks
+#               came late; at SCHED_FIFO 0-0.4 %
 #   process     nodes naming the same process run in one node_container process, on one
 #               executor (flapping_flight/nodes/container.py); `launch --separate` ignores it.
 #               The flight stack shares one: its 500 Hz messages never leave the process, which
