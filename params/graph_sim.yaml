@@ -15,7 +15,7 @@
 #               loop; where the machine refuses it, the launcher says so and runs it normally.
 #               Measured (README, bench/graph.py, session 6): on 2 cores shared with an observer,
 #               with the plant and the stack at normal priority 5-30 % of the real-time ticks
-#               came late; at SCHED_FIFO 0-0.4 %
+#               came late; at SCHED_FIFO 0-0.9 %
 #   process     nodes naming the same process run in one node_container process, on one
 #               executor (flapping_flight/nodes/container.py); `launch --separate` ignores it.
 #               The flight stack shares one: its 500 Hz messages never leave the process, which

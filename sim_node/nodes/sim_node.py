@@ -22,13 +22,13 @@ in the executor's own thread (`flapping_flight.nodes.runner` waits for messages 
 tick is due, takes what has come, then calls `SimNode.run_due`): with a pacing thread beside
 the executor the two fought for the GIL, and the command callback waited behind the plant's
 integration (measured: the sim received commands a median 1.0 ms, p90 2.7 ms after it had
-published the data they answer, and 8-30 % of the ticks were late).
+published the data they answer, and 8-30 % of the ticks were late). Every callback and every
+tick runs in that one thread, so the node holds no lock.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-import threading
 import time
 from typing import Any
 
@@ -103,7 +103,6 @@ class SimNode(Node):
         self.plant = Plant(self.plant_cfg, seed=cfg.seed, randomize=cfg.randomize,
                            sensor_noise=cfg.sensor_noise)
         self.period = self.plant.n_sub * self.plant.dt
-        self._lock = threading.RLock()
         self._pubs = {t.name: self.create_publisher(t.msg_type, t.name, qos_profile(t.qos))
                       for t in (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, GROUND_TRUTH, WING_STATE,
                                 DIAGNOSTICS)}
@@ -115,7 +114,7 @@ class SimNode(Node):
         self._reset_plant(cfg.seed)
         self._started = False
         self._seen_controller = None
-        self._stop = threading.Event()
+        self._stopped = False       # the plant failed: no more ticks
         self._pacing = False        # ticks paced to the wall clock (realtime, or commands lost)
         self._next_due = 0.0        # time.monotonic() at which the next paced tick is due
         self._diag_wall = time.monotonic()
@@ -140,9 +139,8 @@ class SimNode(Node):
         self._pace_origin = (time.monotonic(), self.plant.t)
 
     def _on_reset(self, request, response):  # noqa: ARG002 - Trigger has an empty request
-        with self._lock:
-            self._time_offset += self.plant.t
-            self._reset_plant(None)
+        self._time_offset += self.plant.t
+        self._reset_plant(None)
         response.success = True
         response.message = f'plant reset on the ground at sim time {self._time_offset:.3f} s'
         self.get_logger().info(response.message)
@@ -159,22 +157,21 @@ class SimNode(Node):
             self.get_logger().warn(f'rejected {WINGBEAT_CMD.name}: {exc}; holding the last '
                                    f'safe command', throttle_duration_sec=1.0)
             return
-        with self._lock:
-            tick = int(round((stamp - self._time_offset) / self.period))
-            if self._node.value.mode == 'realtime':
-                commands = self.commands
-                commands[tick] = (cmd, stamp)
-                # Oldest first (insertion order): drop what fell out of the kept window.
+        tick = int(round((stamp - self._time_offset) / self.period))
+        if self._node.value.mode == 'realtime':
+            commands = self.commands
+            commands[tick] = (cmd, stamp)
+            # Oldest first (insertion order): drop what fell out of the kept window.
+            oldest = next(iter(commands))
+            while oldest < tick - REALTIME_KEPT:
+                del commands[oldest]
                 oldest = next(iter(commands))
-                while oldest < tick - REALTIME_KEPT:
-                    del commands[oldest]
-                    oldest = next(iter(commands))
-                return
-            self.commands[tick] = cmd
-            if self.command_lost:
-                self.get_logger().info(f'{WINGBEAT_CMD.name} is back: lockstep resumes')
-                self.command_lost = False
-                self._pacing = False
+            return
+        self.commands[tick] = cmd
+        if self.command_lost:
+            self.get_logger().info(f'{WINGBEAT_CMD.name} is back: lockstep resumes')
+            self.command_lost = False
+            self._pacing = False
         if self._started:
             self._advance_safely()
 
@@ -191,20 +188,19 @@ class SimNode(Node):
     # ------------------------------------------------------------------------ stepping
     def _advance(self) -> None:
         """Integrate as many lockstep ticks as the received commands allow."""
-        with self._lock:
-            while not self.command_lost:
-                need = self._needed_stamp_tick(self.tick)
-                if need <= 0:
-                    cmd = np.zeros(4)
-                elif need in self.commands:
-                    cmd = self.commands.pop(need)
-                    for old in [k for k in self.commands if k < need]:
-                        del self.commands[old]
-                else:
-                    return
-                self._integrate(cmd)
-                self._wait_since = time.monotonic()
-                self._pace()
+        while not self.command_lost:
+            need = self._needed_stamp_tick(self.tick)
+            if need <= 0:
+                cmd = np.zeros(4)
+            elif need in self.commands:
+                cmd = self.commands.pop(need)
+                for old in [k for k in self.commands if k < need]:
+                    del self.commands[old]
+            else:
+                return
+            self._integrate(cmd)
+            self._wait_since = time.monotonic()
+            self._pace()
 
     def _pace(self) -> None:
         """Hold lockstep to ``node.lockstep_max_rtf`` (a recorded flight: the bag keeps up)."""
@@ -224,7 +220,7 @@ class SimNode(Node):
         except (PlantInputError, SimulationDiverged) as exc:
             self.get_logger().fatal(f'plant stopped: {exc}')
             self.exit_code = 3
-            self._stop.set()
+            self._stopped = True
             import rclpy
             rclpy.try_shutdown(context=self.context)
             raise _Stopped() from exc
@@ -310,9 +306,8 @@ class SimNode(Node):
         if cfg.mode != 'lockstep' or self.command_lost:
             return
         if time.monotonic() - self._wait_since > cfg.command_timeout:
-            with self._lock:
-                self.counters['timeouts'] += 1
-                self.command_lost = True
+            self.counters['timeouts'] += 1
+            self.command_lost = True
             waiting_for = self._needed_stamp_tick(self.tick) * self.period
             self.get_logger().error(
                 f'no {WINGBEAT_CMD.name} answering t={waiting_for:.3f} s within '
@@ -347,7 +342,7 @@ class SimNode(Node):
 
     def next_due(self) -> float | None:
         """Return the time.monotonic() at which `run_due` must run next (None: not pacing)."""
-        return self._next_due if self._pacing and not self._stop.is_set() else None
+        return self._next_due if self._pacing and not self._stopped else None
 
     def run_due(self) -> None:
         """Integrate one tick paced to the wall clock (realtime, or lockstep with commands lost).
@@ -364,33 +359,32 @@ class SimNode(Node):
             # leave the stack its whole period again.
             self._next_due = start
             self.counters['slips'] += 1
-        with self._lock:
-            if cfg.mode == 'lockstep' and not self.command_lost:
-                self._pacing = False
-                self._wait_since = time.monotonic()
-                return
-            if cfg.mode == 'lockstep':
-                cmd = self._loss_command()
-                self.counters['lost_ticks'] += 1
-            else:
-                cmd, stamp, late = self._realtime_command()
-                now = self.plant.t + self._time_offset
-                if stamp < 0.0 or now - stamp > cfg.realtime_stale:
-                    cmd = self._loss_command() if stamp >= 0.0 else np.zeros(4)
-                    if stamp >= 0.0:
-                        self.counters['lost_ticks'] += 1
-                elif late:
-                    self.counters['late_commands'] += 1
-            try:
-                self._integrate(cmd)
-            except _Stopped:
-                self._pacing = False
-                return
+        if cfg.mode == 'lockstep' and not self.command_lost:
+            self._pacing = False
+            self._wait_since = time.monotonic()
+            return
+        if cfg.mode == 'lockstep':
+            cmd = self._loss_command()
+            self.counters['lost_ticks'] += 1
+        else:
+            cmd, stamp, late = self._realtime_command()
+            now = self.plant.t + self._time_offset
+            if stamp < 0.0 or now - stamp > cfg.realtime_stale:
+                cmd = self._loss_command() if stamp >= 0.0 else np.zeros(4)
+                if stamp >= 0.0:
+                    self.counters['lost_ticks'] += 1
+            elif late:
+                self.counters['late_commands'] += 1
+        try:
+            self._integrate(cmd)
+        except _Stopped:
+            self._pacing = False
+            return
         self._next_due += self.period
 
     def close(self) -> None:
         """Stop pacing."""
-        self._stop.set()
+        self._stopped = True
         self._pacing = False
 
 
