@@ -60,7 +60,10 @@ class _MocapPublisher:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
+        from flapping_flight.datatypes import MocapSample
         from flapping_flight.interfaces import MOCAP_POSE, qos_profile
+        from flapping_flight.nodes import convert
+        self._sample, self._convert = MocapSample, convert     # imported before the run
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('mocap_emulator', context=self.context)
@@ -70,9 +73,7 @@ class _MocapPublisher:
 
     def publish(self, sample) -> None:
         """Publish one robot-clock mocap sample, restamped on the system clock."""
-        from flapping_flight.datatypes import MocapSample
-        from flapping_flight.nodes import convert
-        self.pub.publish(convert.pose_msg(MocapSample(
+        self.pub.publish(self._convert.pose_msg(self._sample(
             sample.t_capture + self.offset, sample.t_arrival + self.offset, sample.position,
             sample.quat)))
 
@@ -87,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     from sim_node.link.emulator import build_emulator
     from sim_node.link.params import load_emulator_params
     from sim_node.link.transport import LinkUrlError, open_transport, PtyTransport
-    from sim_node.plant import load_plant_config, Plant
+    from flapping_flight.nodes.runner import freeze_startup_objects
+    from sim_node.plant import load_plant_config, Plant, warm_up
 
     overrides = {key: value for key, value in (('emulator.url', args.url),
                                                ('emulator.seed', args.seed),
@@ -129,6 +131,11 @@ def run(args: argparse.Namespace) -> int:
 
         emulator = build_emulator(plant, params, transport=transport,
                                   mocap_sink=to_mocap if mocap is not None else None)
+        # The robot runs in real time from here: no first-tick load, no long full collections
+        # (unfrozen, a full collection scanned the 230,000 objects of this process: 60-150 ms
+        # stalls mid-flight, measured, past the firmware's 50 ms watchdog).
+        warm_up(plant.cfg)
+        freeze_startup_objects()
 
         def toggle_link(*_) -> None:
             emulator.cut_link(not emulator.link_cut)

@@ -257,3 +257,34 @@ def test_imu_sample_is_the_mean_of_its_period_substeps():
     spread = np.std([accel_10k[j] - accel[k] for k in list(accel)[1:]
                      for j in range(k - 9, k + 1)])
     assert spread > 1.0
+
+
+WARM_UP_PROBE = """
+import gc, sys
+import numpy as np
+from sim_node.plant import load_plant_config, Plant, warm_up
+cfg = load_plant_config()
+if sys.argv[1] == 'warm':
+    warm_up(cfg)
+plant = Plant(cfg, seed=3)
+plant.reset(seed=3)
+gc.collect()
+before = len(gc.get_objects())
+plant.step(np.zeros(4))
+print(len(gc.get_objects()) - before)
+"""
+
+
+def test_warm_up_loads_the_compiled_tick_before_the_first_step():
+    """After `warm_up` a process's first tick builds no objects (a real-time process freezes
+    what exists, so nothing later is left for a long full collection); without, tens of
+    thousands (the numba tick loaded from its cache)."""
+    import subprocess
+    import sys
+    new = {}
+    for mode in ('cold', 'warm'):
+        out = subprocess.run([sys.executable, '-c', WARM_UP_PROBE, mode], capture_output=True,
+                             text=True, timeout=120, check=True)
+        new[mode] = int(out.stdout.split()[-1])
+    assert new['cold'] > 10_000
+    assert new['warm'] < 200

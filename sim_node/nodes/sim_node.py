@@ -43,7 +43,7 @@ from flapping_flight.nodes.runner import run_node
 import numpy as np
 from rclpy.node import Node
 
-from ..plant import Plant, PlantInputError, SimulationDiverged
+from ..plant import Plant, PlantInputError, SimulationDiverged, warm_up
 from ..plant.config import (PlantConfig, RandomizationConfig, SensorConfig, SimConfig,
                             VehicleConfig)
 from ..plant.physics import COL
@@ -102,6 +102,7 @@ class SimNode(Node):
                                      self._random.value)
         self.plant = Plant(self.plant_cfg, seed=cfg.seed, randomize=cfg.randomize,
                            sensor_noise=cfg.sensor_noise)
+        warm_up(self.plant_cfg)     # before the runner freezes the startup objects
         self.period = self.plant.n_sub * self.plant.dt
         self._pubs = {t.name: self.create_publisher(t.msg_type, t.name, qos_profile(t.qos))
                       for t in (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, GROUND_TRUTH, WING_STATE,

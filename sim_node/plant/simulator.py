@@ -29,6 +29,20 @@ from .randomize import randomize_vehicle
 from ..sensors import models as sensor_models
 
 
+def warm_up(cfg: PlantConfig) -> None:
+    """Load the compiled tick now: one motors-off tick of a scratch plant built from `cfg`.
+
+    A process's first `Plant.step` loads the numba-compiled tick from its on-disk cache: 0.5 s
+    and about 56,000 new objects here (measured). A real-time process calls this before it
+    freezes its startup objects (``gc.freeze``), so that neither the load nor, later, a full
+    garbage collection scanning those objects (17 ms measured in sim_node) falls in its run.
+    The plants the process flies are not touched.
+    """
+    scratch = Plant(cfg, seed=0)
+    scratch.reset(seed=0)
+    scratch.step(np.zeros(4))
+
+
 class PlantInputError(ValueError):
     """A command is malformed (wrong shape, NaN or infinite)."""
 
