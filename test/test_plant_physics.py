@@ -276,9 +276,11 @@ print(len(gc.get_objects()) - before)
 
 
 def test_warm_up_loads_the_compiled_tick_before_the_first_step():
-    """After `warm_up` a process's first tick builds no objects (a real-time process freezes
-    what exists, so nothing later is left for a long full collection); without, tens of
-    thousands (the numba tick loaded from its cache)."""
+    """After `warm_up` a process's first tick builds no objects; without, tens of thousands.
+
+    Those are the numba tick loaded from its cache. A real-time process freezes what exists
+    after warming up, so nothing is left for a long full collection later.
+    """
     import subprocess
     import sys
     new = {}
