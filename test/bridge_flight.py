@@ -76,16 +76,24 @@ class Proxy:
                     data, addr = sock.recvfrom(65536)
                 except OSError:
                     continue
-                if sock is self.front:
-                    self.bridge = addr
-                    if self.cut.is_set():
-                        self.down_while_cut += 1
-                    else:
-                        self.back.send(data)
-                elif not self.cut.is_set() and self.bridge is not None:
-                    self.front.sendto(data, self.bridge)
+                try:
+                    if sock is self.front:
+                        self.bridge = addr
+                        if self.cut.is_set():
+                            self.down_while_cut += 1
+                        else:
+                            self.back.send(data)
+                    elif not self.cut.is_set() and self.bridge is not None:
+                        self.front.sendto(data, self.bridge)
+                except OSError:
+                    # The far end is not listening (yet, or any more): the datagram is lost,
+                    # as on a real link; ECONNREFUSED must not end the relay.
+                    continue
             while self.bridge is not None and not self.inject.empty():
-                self.front.sendto(self.inject.get(), self.bridge)
+                try:
+                    self.front.sendto(self.inject.get(), self.bridge)
+                except OSError:
+                    break
 
     def close(self) -> None:
         self._stop.set()

@@ -16,6 +16,7 @@ import time
 from flapping_flight.interfaces import (ARM, BODY_FRAME, CLOCK_TOPIC, DIAGNOSTICS, DISARM,
                                         GROUND_TRUTH, IMU_RAW, MAG, MOCAP_POSE, qos_profile,
                                         SIM_RESET, WING_STATE, WINGBEAT_CMD)
+from flapping_flight.nodes.convert import command_msg
 import numpy as np
 import pytest
 from sim_node.link import protocol as p
@@ -164,8 +165,23 @@ def test_imu_and_mag_messages_have_the_same_frame_and_layout(nodes):
     # included) and its start delay passed.
     probe.create_subscription(MOCAP_POSE.msg_type, MOCAP_POSE.name, lambda _m: None,
                               qos_profile(MOCAP_POSE.qos))
-    probe.create_publisher(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name,
-                           qos_profile(WINGBEAT_CMD.qos))
+    commands = probe.create_publisher(WINGBEAT_CMD.msg_type, WINGBEAT_CMD.name,
+                                      qos_profile(WINGBEAT_CMD.qos))
+
+    def answer(msg):
+        """Answer each tick with motors off, as the controller would: lockstep goes on."""
+        commands.publish(command_msg(np.zeros(4), msg.clock.sec + msg.clock.nanosec * 1e-9))
+
+    # Unanswered, sim_node would stop after its first two ticks, whose best-effort samples
+    # can be lost while the new subscriptions still match (a few were, on a slow machine).
+    probe.create_subscription(CLOCK_TOPIC.msg_type, CLOCK_TOPIC.name, answer,
+                              qos_profile(CLOCK_TOPIC.qos))
+    # The bridge's publishers must know the probe before the robot's samples go out: a sample
+    # published before discovery matched the two is lost (volatile QoS), by design.
+    sensor_pubs = [pub for pub in nodes['bridge'].publishers
+                   if pub.topic_name in {_fq(IMU_RAW.name), _fq(MAG.name)}]
+    assert len(sensor_pubs) == 2
+    _spin_until(executor, lambda: all(pub.get_subscription_count() >= 1 for pub in sensor_pubs))
     # The robot: heard of the bridge through its heartbeat, it sends two samples.
     emu = load_emulator_params()
     enc = p.Encoder.for_robot(emu.link, emu.scale)
