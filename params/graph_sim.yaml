@@ -42,10 +42,14 @@ realtime_when:
     node.mode: realtime
 # Node parameters set while the recorder runs (--record, --bag). A lockstep graph outruns the
 # wall clock (2-3x here) and a bag must not lose what it was started for: recorded, the plant
-# paces itself to real time, where the recorder keeps up with margin (bench/bags.py: 7x).
+# paces itself to real time, where the recorder keeps up with margin (bench/bags.py: 7x), and
+# starts once the recorder has subscribed the plant's and the stack's topics (at nice 10 it
+# discovered one of them up to 2.4 s after the plant would have started, and the bag began
+# without them).
 recording:
   sim_node:
     node.lockstep_max_rtf: 1.0
+    node.await_recorder: recorder_node
 nodes:
   # First, so that it is subscribed before the plant starts (sim_node waits for the controller).
   - name: recorder_node

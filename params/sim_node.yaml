@@ -12,3 +12,9 @@ sim_node:
       # whose ticks the stack has had no time to answer (half a tick: a tick this late leaves
       # the stack 1.5 periods minus the plant's own work to answer, measured 0.4-0.8 ms).
       realtime_max_lag: 0.001     # s
+      # Recorded graphs: the plant starts only once this node subscribes imu/data_raw and
+      # wingbeat_cmd, so that the bag holds the flight from its first tick (graph_sim.yaml's
+      # `recording` section sets recorder_node); '' starts without waiting. After recorder_wait
+      # it starts anyway, warned.
+      await_recorder: ''
+      recorder_wait: 10.0         # s wall

@@ -114,12 +114,15 @@ def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> No
         '--params-file', _params('sim.yaml'), '--params-file', _params('sim_node.yaml'),
         '-p', 'sim_node:use_sim_time:=false',
         '-p', "sim_node:node.mode:='realtime'", '-p', 'sim_node:node.seed:=7',
-        '-p', 'sim_node:node.lockstep_max_rtf:=1.0', '-p', 'sim_node:sim.gravity:=9.0']
-    # Recorded, the lockstep plant keeps to real time (the graph's `recording` overrides) ...
-    assert sim['node.lockstep_max_rtf'] == 1.0
+        '-p', 'sim_node:node.lockstep_max_rtf:=1.0',
+        '-p', "sim_node:node.await_recorder:='recorder_node'", '-p', 'sim_node:sim.gravity:=9.0']
+    # Recorded, the lockstep plant keeps to real time and waits for the recorder (the graph's
+    # `recording` overrides) ...
+    assert sim['node.lockstep_max_rtf'] == 1.0 and sim['node.await_recorder'] == 'recorder_node'
     # ... and only then.
     unrecorded = {launch.name: launch for launch in plan(load_graph('sim'))}
-    assert 'node.lockstep_max_rtf' not in dict(unrecorded['sim_node'].parameters)
+    assert not {'node.lockstep_max_rtf', 'node.await_recorder'} & set(
+        dict(unrecorded['sim_node'].parameters))
 
 
 def test_only_starts_a_subset_and_checks_names() -> None:

@@ -16,6 +16,7 @@ import pytest
 
 DOMAIN_ID = 80
 START_TIMEOUT = 30.0  # s; sim_node builds the MuJoCo model and may compile numba code
+FIRST_TICKS = 0.01    # s sim: the recorded flight begins within this of t = 0
 
 
 @pytest.mark.ros
@@ -83,5 +84,12 @@ def test_launch_sim_flies_the_installed_graph_and_records_it(tmp_path: Path) -> 
     # tick in flight at the stop and the few ms between the recorder's two unsubscriptions
     # (2 % + 3). The tick rate itself depends on the machine's load.
     assert counts.get('/clock', 0) >= 10, counts
-    assert abs(counts['/clock'] - counts.get('/wingbeat_cmd', 0)) <= 0.02 * counts['/clock'] + 3
+    assert abs(counts['/clock'] - counts.get('/wingbeat_cmd', 0)) <= 0.02 * counts['/clock'] + 3, (
+        counts, text)
     assert counts.get('/imu/data_raw', 0) > 0 and counts.get('/odom', 0) > 0, counts
+    # Recorded, the plant starts once the recorder subscribes both processes' topics (sim_node's
+    # node.await_recorder): the bag holds the flight from its first ticks (the IMU samples are
+    # best effort). Before, the recorder at nice 10 saw one process 0.5-2.4 s late.
+    imu = reader.read_arrays('/imu/data_raw').header_stamp_ns
+    cmd = reader.read_arrays('/wingbeat_cmd').fields['data'][:, 4]
+    assert imu.min() <= FIRST_TICKS * 1e9 and cmd.min() <= FIRST_TICKS, (imu.min(), cmd.min())

@@ -71,6 +71,10 @@ class SimNodeConfig:
                                  lo=0.0)
     wing_state_substeps: int = spec('substeps', 'sim/wing_state decimation', lo=1)
     diagnostics_period: float = spec('s', 'sim-time period of /diagnostics', lo=0.01)
+    await_recorder: str = spec('', 'the plant starts once this node subscribes imu/data_raw '
+                               'and wingbeat_cmd (empty: no wait)')
+    recorder_wait: float = spec('s', 'wall wait for await_recorder, then start without it',
+                                lo=0.0)
 
 
 #: Real time: received commands kept, in ticks behind the newest (the stale rule is far shorter).
@@ -283,6 +287,31 @@ class SimNode(Node):
             convert.to_stamp(now), 'sim_node', level, message, values))
 
     # ---------------------------------------------------------------- start, watchdog
+    def _recorder_ready(self, cfg: SimNodeConfig, waited: float) -> bool:
+        """Return whether the plant may start as far as the recorder is concerned.
+
+        Recorded, the bag must hold the flight from its first tick. A recorder that yields the
+        CPU (nice 10) while the plant and the stack load discovered one of the two processes'
+        topics up to 2.4 s late (measured), and that much of them was missing from the bag. It
+        subscribes the topics of a process it discovers in one pass, so its subscriptions to
+        imu/data_raw (this node's) and wingbeat_cmd (the controller's) mean both are recorded
+        (not /clock: a recorder on sim time subscribes it for its clock from the start). Given
+        up after `recorder_wait`, with a warning (a recorder told to leave either out).
+        """
+        if not cfg.await_recorder:
+            return True
+        if all(any(info.node_name == cfg.await_recorder
+                   for info in self.get_subscriptions_info_by_topic(topic))
+               for topic in (IMU_RAW.name, WINGBEAT_CMD.name)):
+            return True
+        if waited < cfg.recorder_wait:
+            return False
+        self.get_logger().warning(
+            f'{cfg.await_recorder} has not subscribed {IMU_RAW.name} and '
+            f'{WINGBEAT_CMD.name} after {cfg.recorder_wait:g} s (node.recorder_wait): starting '
+            f'the plant without waiting for it')
+        return True
+
     def _watchdog(self) -> None:
         cfg = self._node.value
         if not self._started:
@@ -295,7 +324,8 @@ class SimNode(Node):
                 return
             if self._seen_controller is None:
                 self._seen_controller = time.monotonic()
-            if time.monotonic() - self._seen_controller < cfg.start_delay:
+            waited = time.monotonic() - self._seen_controller
+            if waited < cfg.start_delay or not self._recorder_ready(cfg, waited):
                 return
             self._started = True
             self.get_logger().info('controller seen: starting the plant')
