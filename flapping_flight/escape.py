@@ -66,10 +66,14 @@ class EscapeResult:
 
     ``t_completion``/``t_settle`` are absolute sample times (None when never reached);
     ``completion_time``/``settle_time`` the same relative to ``t0``, and the ``*_wingbeats``
-    fields those durations in wingbeats. ``reason`` says why ``success`` is False ('' if it is
-    True). ``hold_max_distance``/``hold_max_heading_error`` are over the hold (None without
-    one). ``ground_contact`` covers t0 to the end of the hold (or of the data). ``data_end`` is
-    the last sample time; ``settle_window_end`` the last time settling was judged at.
+    fields those durations in wingbeats. ``translation_time``/``heading_time`` are the first
+    times after ``t0`` that each part of the completion condition held on its own (the offset
+    and speed along the maneuver axis; the heading): the later of the two is the one that
+    limited the completion, when they hold together then. ``reason`` says why ``success`` is
+    False ('' if it is True). ``hold_max_distance``/``hold_max_heading_error`` are over the
+    hold (None without one). ``ground_contact`` covers t0 to the end of the hold (or of the
+    data). ``data_end`` is the last sample time; ``settle_window_end`` the last time settling
+    was judged at.
     """
 
     t0: float
@@ -84,6 +88,10 @@ class EscapeResult:
     t_settle: float | None
     settle_time: float | None
     settle_wingbeats: float | None
+    translation_time: float | None
+    translation_wingbeats: float | None
+    heading_time: float | None
+    heading_wingbeats: float | None
     hold_max_distance: float | None
     hold_max_heading_error: float | None
     ground_contact: bool
@@ -189,14 +197,23 @@ def completion_mask(cfg: EscapeConfig, position: npt.ArrayLike, velocity: npt.Ar
         (...) bool.
 
     """
-    d = unit_direction(direction)
-    p = np.asarray(position, dtype=float)
-    v = np.asarray(velocity, dtype=float)
-    offset = (p - np.asarray(target, dtype=float)) @ d
-    speed = v @ d
-    return ((np.abs(offset) <= cfg.completion_distance)
-            & (np.abs(speed) <= cfg.completion_speed)
+    return (_translation_mask(cfg, position, velocity, target, direction)
             & (heading_error(yaw, target_heading) <= cfg.completion_heading))
+
+
+def _translation_mask(cfg: EscapeConfig, position: npt.ArrayLike, velocity: npt.ArrayLike,
+                      target: npt.ArrayLike, direction: npt.ArrayLike) -> np.ndarray:
+    """Return the translation part of `completion_mask`: offset and speed along the axis."""
+    d = unit_direction(direction)
+    offset = (np.asarray(position, dtype=float) - np.asarray(target, dtype=float)) @ d
+    speed = np.asarray(velocity, dtype=float) @ d
+    return (np.abs(offset) <= cfg.completion_distance) & (np.abs(speed) <= cfg.completion_speed)
+
+
+def _first(t: np.ndarray, i0: int, mask: np.ndarray) -> float | None:
+    """Return the time of the first True of `mask` (which starts at sample `i0`), or None."""
+    hits = np.flatnonzero(mask)
+    return float(t[i0 + hits[0]]) if hits.size else None
 
 
 def _after(t: np.ndarray, t0: float) -> int:
@@ -230,8 +247,7 @@ def completion_time(cfg: EscapeConfig, t: npt.ArrayLike, position: npt.ArrayLike
     i0 = _after(t, t0)
     mask = completion_mask(cfg, np.asarray(position)[i0:], np.asarray(velocity)[i0:],
                            np.asarray(yaw)[i0:], target, target_heading, direction)
-    hits = np.flatnonzero(mask)
-    return float(t[i0 + hits[0]]) if hits.size else None
+    return _first(t, i0, mask)
 
 
 def settle_time(cfg: EscapeConfig, t: npt.ArrayLike, position: npt.ArrayLike,
@@ -298,6 +314,10 @@ def evaluate_escape(cfg: EscapeConfig, t: npt.ArrayLike, position: npt.ArrayLike
     t_s, judged = settle_time(cfg, t, p, yaw, t0, target, target_heading)
     data_end = float(t[-1]) if t.size else float(t0)
     i0 = _after(t, t0)
+    t_x = _first(t, i0, _translation_mask(cfg, p[i0:], np.asarray(velocity)[i0:], target, d))
+    t_h = _first(t, i0, heading_error(yaw[i0:], target_heading) <= cfg.completion_heading)
+    translation = None if t_x is None else t_x - t0
+    heading = None if t_h is None else t_h - t0
     hold_dist = hold_head = None
     if t_c is None:
         end = data_end
@@ -334,5 +354,7 @@ def evaluate_escape(cfg: EscapeConfig, t: npt.ArrayLike, position: npt.ArrayLike
         t_completion=t_c, completion_time=completion,
         completion_wingbeats=wingbeats(cfg, completion), success=not reason, reason=reason,
         t_settle=t_s, settle_time=settle, settle_wingbeats=wingbeats(cfg, settle),
+        translation_time=translation, translation_wingbeats=wingbeats(cfg, translation),
+        heading_time=heading, heading_wingbeats=wingbeats(cfg, heading),
         hold_max_distance=hold_dist, hold_max_heading_error=hold_head, ground_contact=ground,
         data_end=data_end, settle_window_end=judged)

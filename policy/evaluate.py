@@ -111,6 +111,11 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
             'completed': sum(x is not None for x in done),
             'completion_wingbeats': _stats(done),
             'settle_wingbeats': _stats([r['settle_wingbeats'] for r in results]),
+            'translation_wingbeats': _stats([r['translation_wingbeats'] for r in results]),
+            'heading_wingbeats': _stats([r['heading_wingbeats'] for r in results]),
+            # Completions whose last condition to hold was the heading (not the translation).
+            'heading_last': sum(r['completion_time'] is not None
+                                and r['heading_time'] > r['translation_time'] for r in results),
             'hold_max_distance': _stats([r['hold_max_distance'] for r in results]),
             'ground_contact': sum(bool(r['ground_contact']) for r in results),
             'yaw_saturation': float(np.mean(sat)) if sat else None,
@@ -147,6 +152,10 @@ def report_text(summary: dict[str, Any]) -> str:
         lines.append(f'  {name}: hold max distance {_fmt(s["hold_max_distance"], 1e3)} mm; yaw '
                      f'command saturated {"-" if sat is None else f"{100 * sat:.0f}%"} of the '
                      f'turn; contact {s["ground_contact"]}; ends {s["terminations"]}')
+        lines.append(f'  {name}: first in the translation part of the completion condition '
+                     f'after {_fmt(s["translation_wingbeats"])} wingbeats, within the heading '
+                     f'after {_fmt(s["heading_wingbeats"])}; the heading came last in '
+                     f'{s["heading_last"]} of {s["completed"]} completions')
     if summary.get('speedup') is not None:
         lines.append(f'median wingbeats, controller alone / policy: {summary["speedup"]:.2f}x')
     lines.append(f'wall time {summary["wall_time"]:.0f} s')

@@ -62,6 +62,25 @@ def test_completion_and_settle_times_match_the_analytic_answers(tau, tau_h):
     assert r.settle_window_end == pytest.approx(T0 + CFG.settle_window)
 
 
+@pytest.mark.parametrize('tau, tau_h', [(0.1, 0.15), (0.2, 0.05)])
+def test_each_part_of_the_completion_is_timed_and_the_later_one_is_the_completion(tau, tau_h):
+    # Translation (50 mm and, for tau < 0.21 s, 1 m/s) and heading (45 deg) on their own.
+    t, p, v, yaw = trajectory(tau, tau_h)
+    s_x = max(tau * math.log(0.21 / 0.05), tau * math.log(0.21 / tau))
+    s_h = tau_h * math.log(4.0)
+    r = evaluate_escape(CFG, t, p, v, yaw, T0, TARGET, math.pi)
+    assert r.translation_time == pytest.approx(_tick_after(T0 + s_x) - T0, abs=1e-9)
+    assert r.heading_time == pytest.approx(_tick_after(T0 + s_h) - T0, abs=1e-9)
+    assert r.completion_time == pytest.approx(max(r.translation_time, r.heading_time))
+    assert r.heading_wingbeats == pytest.approx(r.heading_time * CFG.wingbeat_frequency)
+    assert r.translation_wingbeats == pytest.approx(
+        r.translation_time * CFG.wingbeat_frequency)
+    # A heading that never turns: timed as never, and so is the completion.
+    never = evaluate_escape(CFG, t, p, v, np.zeros_like(yaw), T0, TARGET, math.pi)
+    assert never.heading_time is None and never.heading_wingbeats is None
+    assert never.completion_time is None and never.translation_time == r.translation_time
+
+
 def test_speed_can_be_the_binding_condition():
     # tau = 0.04 s: within 50 mm at s = 0.0574 s but still at 1.25 m/s; slower than 1 m/s only
     # from s = tau ln(0.21/0.04) = 0.0663 s. The heading is already there.
