@@ -5,8 +5,10 @@ a converged hover; the policy run and (with ``--baseline``) the controller-alone
 deep copies of that same hover state and get the same setpoint jump. Episodes last
 ``success_time + hold_time`` (3 s) and are judged by `flapping_flight.escape.evaluate_escape`
 (completion, success, settling, wingbeats). The summary gives the success rate, the median and
-spread (quartiles, range) of the wingbeats to completion and to settling, the controller's
-yaw-command saturation during the turn, and the speed-up of the policy over the controller;
+spread (quartiles, range) of the wingbeats to completion and to settling and to each part of
+the completion condition on its own (the translation, the heading) with how often the heading
+came last, the controller's yaw-command saturation during the turn, and the speed-up of the
+policy over the controller;
 ``--json`` prints it (and every episode) as JSON. The plot is the paper's Figure 5 form: roll,
 pitch, yaw, x and heading error against wingbeats since the trigger.
 """
