@@ -81,4 +81,5 @@ def test_runtime_updates_are_validated(tmp_path: Path):
     finally:
         codes = procs.close()
         probe.close()
-    assert codes == {'controller_node': 0, 'marg_fusion_node': 0}, codes
+    assert codes == {'controller_node': 0, 'marg_fusion_node': 0}, (
+        codes, {name: procs.log(name)[-3000:] for name in codes})
