@@ -236,3 +236,24 @@ def test_background_node_on_the_tick_executor_closes_cleanly_under_traffic() -> 
             assert probe.error is None
     finally:
         source.close()
+
+
+@pytest.mark.ros
+def test_a_signalled_stop_waits_for_the_context_shutdown_of_another_thread() -> None:
+    # rclpy's signal thread shuts the context down while the interrupted main thread goes on to
+    # destroy the nodes (a SIGSEGV in Publisher.destroy when they overlapped): run_nodes waits
+    # for the shutdown first, and gives up after its timeout when none comes.
+    import threading
+
+    from flapping_flight.nodes.runner import _await_signal_shutdown
+    rclpy.init()
+    try:
+        t0 = time.monotonic()
+        assert not _await_signal_shutdown(0.05)
+        assert 0.05 <= time.monotonic() - t0 < WAIT
+        threading.Timer(0.1, rclpy.shutdown).start()
+        t0 = time.monotonic()
+        assert _await_signal_shutdown(WAIT)
+        assert 0.1 <= time.monotonic() - t0 < WAIT and not rclpy.ok()
+    finally:
+        rclpy.try_shutdown()

@@ -22,6 +22,7 @@ from .params import ParameterFileError
 
 ENV_EXECUTOR = 'FLAPPING_FLIGHT_EXECUTOR'
 _SIGNAL_RETRIES = 3
+SIGNAL_SHUTDOWN_WAIT = 1.0  # s wall: a stop waits this long at most for the signal's shutdown
 
 
 EXECUTORS = ('tick', 'single', 'events')
@@ -106,6 +107,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    signal_stops = (KeyboardInterrupt, ExternalShutdownException, RuntimeError)
     rclpy.init(args=sys.argv if args is None else args)
     nodes: list[Any] = []
     code = 0
@@ -125,17 +127,20 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         try:
             _spin(executor, [node for node in nodes if hasattr(node, 'next_due')])
         finally:
+            if sys.exc_info()[0] in signal_stops:
+                _await_signal_shutdown()    # let rclpy's signal thread finish first
             executor.shutdown()
     except ParameterFileError as exc:
         sys.stderr.write(f'{exc}\n')
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        _await_signal_shutdown()        # (a signal during the nodes' start)
     except RuntimeError:
         # rclpy 7.1.6 reports a signal landing inside an rcl call as a RuntimeError (the wait set
         # or a node created on the context the signal has just shut down): a clean stop then.
         if rclpy.ok():
             raise
+        _await_signal_shutdown()
     finally:
         for node in reversed(nodes):
             code = code or int(getattr(node, 'exit_code', 0))
@@ -145,6 +150,25 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _await_signal_shutdown(timeout: float = SIGNAL_SHUTDOWN_WAIT) -> bool:
+    """Wait until the context is shut down after a signal; return whether it is.
+
+    On SIGINT/SIGTERM rclpy's own signal thread shuts the context down while this thread,
+    interrupted, goes on to destroy the nodes. Destroying a publisher while rcl_shutdown runs in
+    that thread crashed the process (SIGSEGV in ``Publisher.destroy``, 3 of 80 stops of
+    marg_fusion_node signalled 0.2-2.5 s after its start, measured). The context reads not ok
+    once rcl_shutdown is done. A stop without a signal (an error) has a context that stays ok:
+    it waits `timeout` at most.
+    """
+    import rclpy
+    end = time.monotonic() + timeout
+    while rclpy.ok():
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.001)
+    return True
 
 
 def route_in_process(nodes: Sequence[Any], executor: Any) -> Any:
