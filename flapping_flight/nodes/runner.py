@@ -157,10 +157,10 @@ def _await_signal_shutdown(timeout: float = SIGNAL_SHUTDOWN_WAIT) -> bool:
 
     On SIGINT/SIGTERM rclpy's own signal thread shuts the context down while this thread,
     interrupted, goes on to destroy the nodes. Destroying a publisher while rcl_shutdown runs in
-    that thread crashed the process (SIGSEGV in ``Publisher.destroy``, 3 of 80 stops of
-    marg_fusion_node signalled 0.2-2.5 s after its start, measured). The context reads not ok
-    once rcl_shutdown is done. A stop without a signal (an error) has a context that stays ok:
-    it waits `timeout` at most.
+    that thread crashed the process (SIGSEGV in ``Publisher.destroy`` in 5 of 240 stops of
+    marg_fusion_node signalled 0.2-2.5 s after its start; 0 of 240 with this wait, measured).
+    The context reads not ok once rcl_shutdown is done. A stop without a signal (an error) has
+    a context that stays ok: it waits `timeout` at most.
     """
     import rclpy
     end = time.monotonic() + timeout
