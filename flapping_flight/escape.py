@@ -310,12 +310,14 @@ def evaluate_escape(cfg: EscapeConfig, t: npt.ArrayLike, position: npt.ArrayLike
     d = unit_direction(direction)
     touch = (contact_from_height(cfg, p) if contact is None
              else np.asarray(contact, dtype=bool).reshape(t.shape))
-    t_c = completion_time(cfg, t, p, velocity, yaw, t0, target, target_heading, d)
     t_s, judged = settle_time(cfg, t, p, yaw, t0, target, target_heading)
     data_end = float(t[-1]) if t.size else float(t0)
     i0 = _after(t, t0)
-    t_x = _first(t, i0, _translation_mask(cfg, p[i0:], np.asarray(velocity)[i0:], target, d))
-    t_h = _first(t, i0, heading_error(yaw[i0:], target_heading) <= cfg.completion_heading)
+    # The two parts of `completion_mask`, each timed on its own; completion is their first
+    # common sample (`completion_time`).
+    moved = _translation_mask(cfg, p[i0:], np.asarray(velocity)[i0:], target, d)
+    turned = heading_error(yaw[i0:], target_heading) <= cfg.completion_heading
+    t_c, t_x, t_h = (_first(t, i0, mask) for mask in (moved & turned, moved, turned))
     translation = None if t_x is None else t_x - t0
     heading = None if t_h is None else t_h - t0
     hold_dist = hold_head = None
