@@ -157,6 +157,19 @@ policy_training:
       eval_every: 5                   # ... every this many epochs (and at the end)
       eval_seed: 1000                 # seed of their vehicles (never trained on)
       select: last                    # last: the final actor; best: best epoch evaluation
+      # algorithm dagger (ours, policy/imitation.py): DAgger on a teacher that is a copy of the
+      # flying ARC with faster lateral gains, its reference held short of p_T until the turn is
+      # most of the way done. Each round flies every (vehicle, snapshot) of the pool once; then
+      # the actor is fitted to all labels so far. Measured, session 9 (100 vehicles, seed
+      # 2000): the teacher itself 98 % success, 18.7 wingbeats; ungated 70 %, 13.2 (30).
+      imitation:
+        teacher_pole: 6.5             # 1/s; jerk gains (3p, 3p^2, p^3) on x and y (ours: 5, 6)
+        teacher_gate: 1.5707963267948966   # rad (90 deg) of heading error ...
+        teacher_standoff: 0.06        # m ... above which the reference stands this short of p_T
+        betas: [1.0, 0.5, 0.2, 0.0, 0.0]   # per round: P(act with the teacher), else the actor
+        fit_epochs: 40                # passes over all labels after each round
+        batch_size: 256
+        learning_rate: 1.0e-3         # Adam
 
     evaluation:
       schema_version: 1

@@ -149,11 +149,28 @@ class PolicyConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ImitationConfig:
+    """DAgger on the gated ARC teacher (``training.imitation``; `policy.imitation`)."""
+
+    teacher_pole: float = spec('1/s', "triple pole of the teacher's x and y jerk gains", lo=0.1)
+    teacher_gate: float = spec('rad', 'heading error above which the teacher stands off',
+                               lo=0.0, hi=math.pi)
+    teacher_standoff: float = spec('m', 'how far short of p_T the gated reference stands',
+                                   lo=0.0)
+    betas: tuple[float, ...] = spec('-', 'per round: probability of acting with the teacher',
+                                    lo=0.0, hi=1.0)
+    fit_epochs: int = spec('', 'passes over all labels after each round', lo=1)
+    batch_size: int = spec('', 'minibatch of the fit', lo=1)
+    learning_rate: float = spec('-', 'Adam', lo=0.0)
+
+
+@dataclass(frozen=True, slots=True)
 class TrainingConfig:
     """DDPG training (``training`` of policy_training)."""
 
     schema_version: int = spec('', 'training schema', lo=1)
-    algorithm: str = spec('', 'ddpg (the paper) or td3', choices=('ddpg', 'td3'))
+    algorithm: str = spec('', 'ddpg (the paper), td3 or dagger (imitation)',
+                          choices=('ddpg', 'td3', 'dagger'))
     td3_policy_delay: int = spec('', 'critic updates per actor update (td3)', lo=1)
     td3_target_noise: float = spec('-', 'target policy smoothing std (td3)', lo=0.0)
     td3_noise_clip: float = spec('-', 'target policy smoothing clip (td3)', lo=0.0)
@@ -190,6 +207,7 @@ class TrainingConfig:
     eval_every: int = spec('', 'epochs between evaluations', lo=1)
     eval_seed: int = spec('', 'seed of the per-epoch evaluation vehicles', lo=0)
     select: str = spec('', 'which actor is shipped', choices=('last', 'best'))
+    imitation: ImitationConfig = spec()
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,7 +1,8 @@
-"""``flapping-flight train``: train the escape policy with DDPG and ship the actor.
+"""``flapping-flight train``: train the escape policy and ship the actor.
 
-Runs `policy.ddpg.train` with policy.yaml (``--set KEY=VALUE`` overrides any value by its dotted
-key, e.g. ``--set training.gamma=1.0``), writes checkpoints, CSVs and the training curve to
+Runs `policy.ddpg.train` (DDPG or TD3), or `policy.imitation.train_dagger` for
+``training.algorithm: dagger``, with policy.yaml (``--set KEY=VALUE`` overrides any value by its
+dotted key, e.g. ``--set training.gamma=1.0``), writes checkpoints, CSVs and the training curve to
 ``--out/<run_id>/``, and ships ``actor.pt``, ``meta.json`` (spec, params hash, git commit,
 library versions, seed, config, the command and its wall time), the curve and the CSVs to
 ``policy/weights/<run_id>/`` (``--no-ship`` keeps them in the output folder only).
@@ -67,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         print(f'flapping-flight train: {exc}', file=sys.stderr)
         return 2
     from .ddpg import train
+    from .imitation import train_dagger
     from .weights import build_meta, git_state, params_fingerprint, save_actor, WEIGHTS_DIR
     tc = config.training
     run_id = args.run_id or f'ddpg-s{tc.seed}-{time.strftime("%Y%m%dT%H%M%S", time.gmtime())}'
@@ -74,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     # The actor belongs to the parameter files and code it was trained with: record them now.
     start = {**params_fingerprint(), 'git': git_state()}
     t0 = time.perf_counter()
-    result = train(config, out, progress=not args.no_progress)
+    learn = train_dagger if tc.algorithm == 'dagger' else train
+    result = learn(config, out, progress=not args.no_progress)
     wall = time.perf_counter() - t0
     # `flapping-flight ...` and `python -m flapping_flight.cli ...` both leave the subcommand
     # and its options in argv[1:].
