@@ -83,7 +83,9 @@ policy_node:
         snapshot_spacing: 0.25        # s ... this far apart in the same hover
     # policy_node's own settings (policy/nodes/policy_node.py); `policy` above is the spec and
     # task it shares with the training environment.
-    weights: ''                       # run id in policy/weights/ or a folder path; '' = newest run
+    # run id in policy/weights/ or a folder path; '' = the last run id in name order.
+    # dagger-g75 (imitation: 97 % success, 19.6 wingbeats); td3-latch5-s5 (TD3: 92 %, 16.9)
+    weights: dagger-g75
     # Weights trained on other parameter files (params hash): true loads them with a warning
     # (the observation/action spec must still match, always); false refuses them.
     allow_params_change: true
@@ -161,10 +163,11 @@ policy_training:
       # flying ARC with faster lateral gains, its reference held short of p_T until the turn is
       # most of the way done. Each round flies every (vehicle, snapshot) of the pool once; then
       # the actor is fitted to all labels so far. Measured, session 9 (100 vehicles, seed
-      # 2000): the teacher itself 98 % success, 18.7 wingbeats; ungated 70 %, 13.2 (30).
+      # 2000): the teacher itself 98 % success at 19.1 wingbeats (gate 75 deg), 98 % at 18.7
+      # (90 deg), 96 % at 17.9 (100 deg), 93 % at 16.7 (110 deg); ungated 70 %, 13.2 (30).
       imitation:
         teacher_pole: 6.5             # 1/s; jerk gains (3p, 3p^2, p^3) on x and y (ours: 5, 6)
-        teacher_gate: 1.5707963267948966   # rad (90 deg) of heading error ...
+        teacher_gate: 1.3089969389957472   # rad (75 deg) of heading error ...
         teacher_standoff: 0.06        # m ... above which the reference stands this short of p_T
         betas: [1.0, 0.5, 0.2, 0.0, 0.0]   # per round: P(act with the teacher), else the actor
         fit_epochs: 40                # passes over all labels after each round
@@ -173,7 +176,7 @@ policy_training:
 
     evaluation:
       schema_version: 1
-      weights: ''                     # run id in policy/weights/ ('' = the only/newest one)
+      weights: dagger-g75             # run id in policy/weights/ ('' = the last in name order)
       episodes: 100
       seed: 2000
       plot_episodes: 10               # trajectories drawn in the Figure 5 plot

@@ -13,9 +13,10 @@ fused estimate and reference every tick, except that while the estimated heading
 escape (so the completion cannot come before the turn is most of the way done). Its residual is
 its output minus the flying ARC's own output (before the residual: the ARC's adaptation never
 sees the residual, so the two see the same history); it is what the policy would have to add to
-fly the teacher. Measured (session 9, 100 vehicles, seed 2000): pole 6.5, gate 90 deg,
-standoff 0.06 m: 98 % success, median 18.7 wingbeats; without the gate 70 % at 13.2 (30
-vehicles); the controller alone 93 %, 17.7.
+fly the teacher. Measured (session 9, 100 vehicles, seed 2000): pole 6.5, standoff 0.06 m,
+gate 75 deg: 98 % success, median 19.1 wingbeats (gate 90 deg: 98 %, 18.7; 110 deg: 93 %,
+16.7); without the gate 70 % at 13.2 (30 vehicles); the controller alone 93 %, 17.7. Its
+students lose 1-4 points of success: gate 75 deg 97 %, 19.6; 90 deg 94-95 %, 18.8-18.9.
 
 `train_dagger`: DAgger (Ross et al. 2011). Round k flies every (vehicle, snapshot) of the
 training pool once, acting at each step with the teacher's residual with probability
@@ -189,7 +190,7 @@ def train_dagger(config: Config, out: Path, progress: bool = True,
     for k, beta in enumerate(ic.betas, start=1):
         states = [pool.get(v, s) for v in range(pool.vehicles) for s in range(pool.snapshots)]
         rx, ry, eps = fly_round(env, states, actor, beta, ic, rng)
-        timesteps += sum(1 for _ in rx)
+        timesteps += len(rx)
         xs += rx
         ys += ry
         for e in eps:
