@@ -175,6 +175,19 @@ class EpochRecord:
     median_wingbeats: float
     mean_return: float
 
+    @classmethod
+    def of(cls, epoch: int, timesteps: int, episodes: int, wall: float,
+           results: list[tuple[dict, float]]) -> EpochRecord:
+        """Summarize the (metrics, return) pairs of `run_policy_episode` (none: NaN)."""
+        succ = [r['success'] for r, _ in results]
+        wb = [r['completion_wingbeats'] for r, _ in results
+              if r['completion_wingbeats'] is not None]
+        return cls(epoch=epoch, timesteps=timesteps, episodes=episodes, wall=wall,
+                   success_rate=float(np.mean(succ)) if succ else math.nan,
+                   completion_rate=len(wb) / len(results) if results else math.nan,
+                   median_wingbeats=float(np.median(wb)) if wb else math.nan,
+                   mean_return=float(np.mean([g for _, g in results])) if results else math.nan)
+
 
 @dataclass
 class TrainResult:
@@ -258,16 +271,8 @@ class TrainingMonitor(BaseCallback):
         if self.eval_env is not None and (epoch % self.tc.eval_every == 0 or final):
             for i in range(self.tc.eval_episodes):
                 results.append(run_policy_episode(self.eval_env, actor.act, {'vehicle': i}))
-        succ = [r['success'] for r, _ in results]
-        wb = [r['completion_wingbeats'] for r, _ in results
-              if r['completion_wingbeats'] is not None]
-        rec = EpochRecord(
-            epoch=epoch, timesteps=self.num_timesteps, episodes=len(self.episodes),
-            wall=time.perf_counter() - self.t_start,
-            success_rate=float(np.mean(succ)) if succ else math.nan,
-            completion_rate=len(wb) / len(results) if results else math.nan,
-            median_wingbeats=float(np.median(wb)) if wb else math.nan,
-            mean_return=float(np.mean([g for _, g in results])) if results else math.nan)
+        rec = EpochRecord.of(epoch, self.num_timesteps, len(self.episodes),
+                             time.perf_counter() - self.t_start, results)
         self.epochs.append(rec)
         ckpt = self.out / 'checkpoints'
         ckpt.mkdir(parents=True, exist_ok=True)

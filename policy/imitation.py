@@ -201,16 +201,8 @@ def train_dagger(config: Config, out: Path, progress: bool = True,
         if eval_env is not None:
             results = [run_policy_episode(eval_env, actor.act, {'vehicle': i})
                        for i in range(tc.eval_episodes)]
-        succ = [r['success'] for r, _ in results]
-        wb = [r['completion_wingbeats'] for r, _ in results
-              if r['completion_wingbeats'] is not None]
-        rec = EpochRecord(
-            epoch=k, timesteps=timesteps, episodes=len(episodes),
-            wall=time.perf_counter() - t_start,
-            success_rate=float(np.mean(succ)) if succ else math.nan,
-            completion_rate=len(wb) / len(results) if results else math.nan,
-            median_wingbeats=float(np.median(wb)) if wb else math.nan,
-            mean_return=float(np.mean([g for _, g in results])) if results else math.nan)
+        rec = EpochRecord.of(k, timesteps, len(episodes), time.perf_counter() - t_start,
+                             results)
         epochs.append(rec)
         torch.save(copy.deepcopy(actor.state_dict()), ckpt / f'actor_epoch{k:03d}.pt')
         write_progress(out, episodes, epochs)
