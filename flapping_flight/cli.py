@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'bag-cut': ('flapping_flight.bag.cut', 'copy a time window and topic selection of a bag'),
     'train': ('policy.train', 'train the escape-maneuver policy (DDPG) and ship its weights'),
     'evaluate': ('policy.evaluate', 'evaluate the escape policy and the controller alone'),
+    'oracle': ('policy.oracle', 'search the fastest open-loop residual on a vehicle (a bound)'),
     'escape-graph': ('policy.nodes.graph_eval',
                      'fly seeded escapes through the lockstep node graph (true-state judged)'),
     'analyze': ('flapping_flight.bag.analysis', 'Table I, escape metrics, rates, plots of a bag'),

@@ -180,3 +180,17 @@ policy_training:
       episodes: 100
       seed: 2000
       plot_episodes: 10               # trajectories drawn in the Figure 5 plot
+      # flapping-flight oracle (policy/oracle.py, ours): how fast could any residual fly the
+      # escape on one vehicle? A cross-entropy search over an open-loop plan of residuals,
+      # constant per block, judged by the issue's success on that vehicle's own (seeded)
+      # flight. What it found: README, "The escape policy".
+      oracle:
+        blocks: 14                    # 14 blocks of ...
+        block_ticks: 15               # ... 15 ticks (30 ms, about one wingbeat): 0.42 s
+        population: 64
+        elites: 8
+        iterations: 40
+        init_std: 0.6                 # of a in [-1, 1]
+        min_std: 0.05
+        smoothing: 0.7
+        seed: 0

@@ -211,6 +211,23 @@ class TrainingConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class OracleConfig:
+    """The open-loop residual plan search (``evaluation.oracle``; `policy.oracle`)."""
+
+    blocks: int = spec('', 'plan length in blocks (the residual is zero after them)', lo=1)
+    block_ticks: int = spec('', 'control ticks per block (the residual is constant in one)',
+                            lo=1)
+    population: int = spec('', 'plans sampled per iteration', lo=2)
+    elites: int = spec('', 'best plans of an iteration that set the next distribution', lo=1)
+    iterations: int = spec('', 'search iterations', lo=0)
+    init_std: float = spec('-', 'initial sampling std per action entry (a in [-1, 1])', lo=0.0)
+    min_std: float = spec('-', 'floor of the sampling std', lo=0.0)
+    smoothing: float = spec('-', 'weight of the elites in the new mean and std (1: no memory)',
+                            lo=0.0, hi=1.0)
+    seed: int = spec('', 'seed of the sampling (plus the vehicle index)', lo=0)
+
+
+@dataclass(frozen=True, slots=True)
 class EvaluationConfig:
     """Evaluation defaults (``evaluation`` of policy_training)."""
 
@@ -219,6 +236,7 @@ class EvaluationConfig:
     episodes: int = spec('', 'episodes', lo=1)
     seed: int = spec('', 'seed of the evaluation vehicles', lo=0)
     plot_episodes: int = spec('', 'trajectories drawn per controller', lo=0)
+    oracle: OracleConfig = spec()
 
 
 @dataclass(frozen=True, slots=True)
@@ -331,6 +349,10 @@ def load_config(name: PathLike = POLICY_FILE, stack: PathLike = STACK_FILE,
         if cfg.schema_version != SCHEMA_VERSION:
             raise ConfigError(source, f'{key}.schema_version',
                               f'expected {SCHEMA_VERSION}, got {cfg.schema_version}')
+    if evaluation.oracle.elites > evaluation.oracle.population - 1:
+        raise ConfigError(source, 'evaluation.oracle.elites',
+                          f'expected fewer than the population ({evaluation.oracle.population}) '
+                          f'minus one, got {evaluation.oracle.elites}')
     if not all(w >= 1 for w in training.actor_layers + training.critic_layers):
         raise ConfigError(source, 'training.actor_layers', 'layer widths must be >= 1')
     return Config(policy=policy, training=training, evaluation=evaluation,
