@@ -36,6 +36,16 @@ def _value(buf: bytes) -> int:
     return deserialize_message(buf, Int32).data
 
 
+def _log_dds(pub, name: str, log: list) -> None:
+    """Log to `log` what `pub` hands DDS, as (name, value)."""
+    publish = pub.publish
+
+    def logged(msg) -> None:
+        log.append((name, _value(msg) if isinstance(msg, bytes) else msg.data))
+        publish(msg)
+    pub.publish = logged
+
+
 class _Process:
     """A context with its nodes and an executor: one process of the graph."""
 
@@ -138,6 +148,43 @@ def test_local_messages_arrive_in_the_wake_up_that_published_them_once_each(grap
     while seen != sent and time.monotonic() < end:
         outside.executor.spin_once(timeout_sec=0.05)
     assert seen == sent
+
+
+@pytest.mark.ros
+def test_a_chains_dds_copies_go_out_after_its_last_publication(graph) -> None:
+    # The stack's chain: imu/data -> ... -> wingbeat_cmd to the plant in another process. The
+    # command goes out over DDS before the copies of the routed topics it was computed from,
+    # which follow in their order once the chain has run; outside a callback, at once.
+    from std_msgs.msg import Int32
+
+    from flapping_flight.nodes.runner import route_in_process
+    proc = graph(['producer', 'consumer'])
+    producer, consumer = proc.nodes
+    dds = []
+    routed = producer.create_publisher(Int32, TOPIC, 10)
+    command = consumer.create_publisher(Int32, 'intra_test/command', 10)
+    _log_dds(routed, 'routed', dds)
+    _log_dds(command, 'command', dds)
+
+    def on_routed(buf: bytes) -> None:
+        # The routed messages are delivered here before they go out over DDS.
+        assert all(name == 'command' for name, _ in dds)
+        command.publish(Int32(data=_value(buf) + 100))
+    consumer.create_subscription(Int32, TOPIC, on_routed, 10, raw=True)
+
+    def tick() -> None:
+        routed.publish(_bytes(1))
+        routed.publish(_bytes(2))
+        once.cancel()
+    intra = route_in_process(proc.nodes, proc.executor)
+    proc.start()
+    once = producer.create_timer(0.01, tick)
+    _spin_until(proc.executor, lambda: len(dds) == 4)
+    assert dds == [('command', 101), ('command', 102), ('routed', 1), ('routed', 2)]
+    assert not intra.hold_dds
+    dds.clear()
+    routed.publish(_bytes(3))  # outside the executor's callbacks: out over DDS at once
+    assert dds == [('routed', 3)]
 
 
 @pytest.mark.ros

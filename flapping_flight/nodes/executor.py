@@ -192,20 +192,27 @@ class TickExecutor(SingleThreadedExecutor):
         ready = {kind: wait_set.get_ready_entities(kind)
                  for kind in ('timer', 'subscription', 'client', 'service')}
         # After each callback, what it published to a node of this process is delivered
-        # before the next ready entity is taken: one tick's chain runs through in one wake-up.
-        drain = self._drain
-        for pointer in ready['timer']:
-            self._call_timer(plan.by_pointer['timer'].get(pointer))
-            drain()
-        for pointer in ready['subscription']:
-            self._take_and_call(plan.by_pointer['subscription'].get(pointer))
-            drain()
-        for pointer in ready['client']:
-            self._take_response(plan.by_pointer['client'].get(pointer))
-            drain()
-        for pointer in ready['service']:
-            self._serve(plan.by_pointer['service'].get(pointer))
-            drain()
+        # before the next ready entity is taken: one tick's chain runs through in one wake-up
+        # (its DDS copies held until then, `IntraProcess.hold_dds`).
+        drain, intra = self._drain, self.intra
+        if intra is not None:
+            intra.hold_dds = True
+        try:
+            for pointer in ready['timer']:
+                self._call_timer(plan.by_pointer['timer'].get(pointer))
+                drain()
+            for pointer in ready['subscription']:
+                self._take_and_call(plan.by_pointer['subscription'].get(pointer))
+                drain()
+            for pointer in ready['client']:
+                self._take_response(plan.by_pointer['client'].get(pointer))
+                drain()
+            for pointer in ready['service']:
+                self._serve(plan.by_pointer['service'].get(pointer))
+                drain()
+        finally:
+            if intra is not None:
+                intra.release()
         # The executor's own guard only wakes the wait (a node added, a task done, shutdown;
         # a future's done-callback becomes a task): work for the base only when a task waits.
         if node_guard or (guards_ready and self._pending_tasks()):

@@ -8,16 +8,20 @@ a loopback delivery plus a wake-up of the process's executor; measured here that
 over inside the process; rclpy has no such path, so this module is one.
 
 What it does: a publisher of a topic that a subscription of a node in the same process takes
-gets a ``publish`` that still publishes over DDS at once (the recorder, the bridge, any other
-process see every message as before) and also queues the same bytes for each local subscription;
-the executor (`TickExecutor`) runs the queue right after the callback that published, so the
-chain of one tick runs through in one wake-up. Every local subscription gets each message once,
-in publication order, exactly as through DDS, only sooner; a message object published on a
-routed topic is serialized once (DDS carries those bytes) and a message subscription gets it
-deserialized. All of a topic's local subscriptions are routed, message ones too, so the order
-across topics between two nodes of the process is kept (the policy's setpoint jump and its first
-residual reach the controller in the order it published them). Work a node hands to `later` (its
-diagnostics, `flapping_flight.nodes.diagnostics.after_tick`) runs after that.
+gets a ``publish`` that still publishes over DDS (the recorder, the bridge, any other process see
+every message as before) and also queues the same bytes for each local subscription; the
+executor (`TickExecutor`) runs the queue right after the callback that published, so the chain
+of one tick runs through in one wake-up. Inside the executor's callbacks the DDS publication of
+a routed message waits until that chain has run (``hold_dds``): the chain's last publication,
+the command to the plant in another process, goes out before its intermediate topics' copies
+(30-50 us each, measured), which follow in their order. Every local subscription gets each
+message once, in publication order, exactly as through DDS, only sooner; a message object
+published on a routed topic is serialized once (DDS carries those bytes) and a message
+subscription gets it deserialized. All of a topic's local subscriptions are routed, message
+ones too, so the order across topics between two nodes of the process is kept (the policy's
+setpoint jump and its first residual reach the controller in the order it published them).
+Work a node hands to `later` (its diagnostics, `flapping_flight.nodes.diagnostics.after_tick`)
+runs after that.
 
 The DDS subscriptions stay (``ros2 node info`` and the graph look as before), but while every
 publisher of a routed topic is in this process they are left out of the executor's wait set
@@ -85,6 +89,9 @@ class IntraProcess:
     def __init__(self, nodes: list[Any]) -> None:
         self._nodes = list(nodes)
         self._queue: deque[tuple[_Inbox, bytes]] = deque()
+        self._held: deque[tuple[Callable, bytes]] = deque()
+        #: Set by the executor around its callbacks: routed DDS publications wait for `drain`.
+        self.hold_dds = False
         self._local_publishers: dict[str, int] = {}
         self._later: list[tuple[Callable, tuple]] = []
         for node in self._nodes:
@@ -123,7 +130,7 @@ class IntraProcess:
         known = self.routes.setdefault(topic, [])
         known.extend(i for i in inboxes if i not in known)
         publish_dds = pub.publish
-        queue = self._queue
+        queue, held = self._queue, self._held
 
         def publish(msg: Any) -> None:
             # DDS carries these very bytes, so their copies are known by them.
@@ -131,20 +138,23 @@ class IntraProcess:
             for inbox in inboxes:
                 inbox.remember(buf)
                 queue.append((inbox, buf))
-            publish_dds(buf)
+            if self.hold_dds:
+                held.append((publish_dds, buf))
+            else:
+                publish_dds(buf)
 
         pub.publish = publish
 
     def drain(self) -> None:
-        """Deliver the queued messages in-process, in publication order; then one `later` job.
+        """Deliver the queued messages in-process, in order; the held DDS copies; one `later` job.
 
         One job per drain, the rest at the next ones (a drain follows every callback): the
         four nodes' 1 Hz diagnostics fall due on one tick, 0.3-0.6 ms each (measured), and
         together they held the next tick's chain up by about 2 ms.
         """
-        queue, work = self._queue, self._later
+        queue, held, work = self._queue, self._held, self._later
         ran = False
-        while queue or (work and not ran):
+        while queue or held or (work and not ran):
             while queue:
                 inbox, buf = queue.popleft()
                 if inbox.with_info:
@@ -154,10 +164,20 @@ class IntraProcess:
                                          'reception_sequence_number': 0})
                 else:
                     inbox.callback(buf)
+            while held:
+                publish_dds, buf = held.popleft()
+                publish_dds(buf)
             if work and not ran:
                 ran = True
                 fn, args = work.pop(0)
                 fn(*args)
+
+    def release(self) -> None:
+        """Stop holding DDS publications; publish what is still held (a callback raised)."""
+        self.hold_dds = False
+        while self._held:
+            publish_dds, buf = self._held.popleft()
+            publish_dds(buf)
 
     def later(self, work: Callable[..., Any], *args: Any) -> None:
         """Run ``work(*args)`` at the end of a `drain`, after its deliveries (one job a drain)."""
