@@ -111,12 +111,15 @@ def test_a_dead_stream_delays_ticks_by_two_periods_and_late_samples_are_dropped(
     assert [k for k, _ in out] == [9] and asm2.counters['skipped'] == 7
 
 
-def test_residual_inbox_follows_the_arming_window_and_the_staleness_limit():
+@pytest.mark.parametrize('epoch', [0.0, 1798155816.0])
+def test_residual_inbox_follows_the_arming_window_and_the_staleness_limit(epoch):
+    # epoch: sim time from 0, and the hardware graph's wall clock, where a float stamp is good
+    # to 238 ns only (ticks 2 ms apart come 2,000,128 ns apart): matched by tick either way.
     max_age = load_stack_config().controller.arc.residual.max_age
     inbox = ResidualInbox(PERIOD, max_age)
 
     def t(k):
-        return stamp_seconds(k * PERIOD)
+        return stamp_seconds(epoch + k * PERIOD)
 
     assert inbox.pick(t(5)) is None and not inbox.waiting(t(5))
     assert not inbox.add(Residual(t(5), (1.0, 0.0, 0.0, 0.0)))      # disarmed: ignored

@@ -276,55 +276,70 @@ class ResidualInbox:
     def __init__(self, period: float, max_age: float) -> None:
         self.period_ns = seconds_ns(period)
         self.max_age_ns = seconds_ns(max_age)
-        self.t_armed_ns: int | None = None
-        self._store: dict[int, Residual] = {}
+        #: The arming tick (`tick_of`), None while disarmed.
+        self.armed_tick: int | None = None
+        self._store: dict[int, Residual] = {}   # by tick index
         self.counters = {'received': 0, 'ignored': 0, 'used': 0, 'missing': 0}
+
+    def tick_of(self, t: float) -> int:
+        """Return the index of the tick whose stamp t [s] is (the nearest multiple of a period).
+
+        Stamps are matched by tick, not by nanosecond: a stamp reaches this node as float
+        seconds, and at a wall-clock epoch (the hardware graph, about 1.8e9 s) a float holds
+        it to 238 ns only, so two ticks 2 ms apart came 2,000,128 ns apart (measured), and an
+        exact match never found the residual the tick wanted: the controller waited for it
+        until the policy, seeing no controller/state, aborted the escape.
+        """
+        return (seconds_ns(t) + self.period_ns // 2) // self.period_ns
 
     @property
     def armed(self) -> bool:
         """Return whether a maneuver (residual input) is armed."""
-        return self.t_armed_ns is not None
+        return self.armed_tick is not None
 
     def arm(self, t: float) -> None:
         """Arm after the tick ending at t [s]: residuals stamped t or later are used."""
-        self.t_armed_ns = seconds_ns(t)
+        self.armed_tick = self.tick_of(t)
         self._store.clear()
 
     def disarm(self) -> None:
         """Stop using residuals."""
-        self.t_armed_ns = None
+        self.armed_tick = None
         self._store.clear()
 
     def add(self, residual: Residual) -> bool:
         """Store a residual; return False when it is ignored (disarmed or stamped too early)."""
         self.counters['received'] += 1
-        ns = seconds_ns(residual.t)
-        if self.t_armed_ns is None or ns < self.t_armed_ns:
+        k = self.tick_of(residual.t)
+        if self.armed_tick is None or k < self.armed_tick:
             self.counters['ignored'] += 1
             return False
-        self._store[ns] = residual
-        horizon = ns - self.max_age_ns - 2 * self.period_ns
+        self._store[k] = residual
+        horizon = k - self.max_age_ns // self.period_ns - 2
         for old in [s for s in self._store if s < horizon]:
             del self._store[old]
         return True
 
     def wanted_ns(self, t: float) -> int:
         """Return the stamp [ns] of the residual the tick ending at t [s] wants."""
-        return seconds_ns(t) - self.period_ns
+        return self._wanted(t) * self.period_ns
+
+    def _wanted(self, t: float) -> int:
+        return self.tick_of(t) - 1
 
     def waiting(self, t: float) -> bool:
         """Return True when armed, the residual the tick at t wants is missing, and not `lost`."""
-        want = self.wanted_ns(t)
-        return (self.t_armed_ns is not None and want >= self.t_armed_ns
+        want = self._wanted(t)
+        return (self.armed_tick is not None and want >= self.armed_tick
                 and want not in self._store and not self.lost(t))
 
     def pick(self, t: float) -> Residual | None:
         """Return the residual for the tick ending at t [s] (None when disarmed or none)."""
-        if self.t_armed_ns is None:
+        if self.armed_tick is None:
             return None
-        want = self.wanted_ns(t)
+        want = self._wanted(t)
         usable = [s for s in self._store if s <= want]
-        if want >= self.t_armed_ns and want not in self._store:
+        if want >= self.armed_tick and want not in self._store:
             self.counters['missing'] += 1
         if not usable:
             return None
@@ -333,8 +348,8 @@ class ResidualInbox:
 
     def lost(self, t: float) -> bool:
         """Return True when armed and no residual came for longer than ``max_age``."""
-        if self.t_armed_ns is None:
+        if self.armed_tick is None:
             return False
-        want = self.wanted_ns(t)
-        newest = max([s for s in self._store if s <= want], default=self.t_armed_ns)
-        return want - newest > self.max_age_ns
+        want = self._wanted(t)
+        newest = max([s for s in self._store if s <= want], default=self.armed_tick)
+        return (want - newest) * self.period_ns > self.max_age_ns
