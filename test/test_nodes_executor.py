@@ -72,6 +72,32 @@ def test_subscriptions_timers_services_and_clients_are_all_served(node) -> None:
 
 
 @pytest.mark.ros
+def test_a_clients_done_callback_runs_where_its_reply_is_taken_without_a_hand_over(node) -> None:
+    # policy_node's escape/trigger waits on its controller's reply this way: a hand-over to
+    # rclpy's machinery (a full wait-set rebuild) for the done-callback stalled the stream.
+    from std_srvs.srv import Trigger
+    n, executor = node
+    n.create_service(Trigger, 'poke', lambda request, response: response)
+    client = n.create_client(Trigger, 'poke')
+    _spin_until(executor, client.service_is_ready)
+    hand_overs, called = [], []
+    hand_over = executor._hand_over
+
+    def counted() -> None:
+        hand_overs.append(1)
+        hand_over()
+    executor._hand_over = counted
+    for _ in range(5):
+        executor.spin_once(timeout_sec=0.01)
+    hand_overs.clear()
+    future = client.call_async(Trigger.Request())
+    future.add_done_callback(lambda f: called.append(f.done()))
+    _spin_until(executor, future.done)
+    assert called == [True]   # in the spin_once that took the reply, not a later task
+    assert hand_overs == []
+
+
+@pytest.mark.ros
 def test_coroutine_callbacks_and_entities_added_while_spinning(node) -> None:
     from std_msgs.msg import Int32
     n, executor = node

@@ -11,11 +11,13 @@ and never returns from ``spin()`` on SIGINT/SIGTERM.
 What it does: one wait set of the nodes' subscriptions, timers, services, clients and guard
 conditions, rebuilt only when an entity is added or removed. Every ready timer, subscription,
 client response and service request is taken and its callback called directly, in that order
-(rclpy's), every ready one per wake-up. What is left (a node's guard condition, a pending task
-such as a future's done-callback) is handed to the SingleThreadedExecutor's own machinery,
-unchanged: one such hand-over rebuilds the full wait set, 1-2 ms in the four-node flight stack,
-so a service call costs no hand-over (measured: the few hand-overs of one escape trigger used
-to starve the 500 Hz stream for 10 ms in real time). QoS-event waitables (incompatible QoS
+(rclpy's), every ready one per wake-up; a client response's future runs its done-callbacks
+right there. What is left (a node's guard condition, a pending task such as a coroutine) is
+handed to the SingleThreadedExecutor's own machinery, unchanged: one such hand-over rebuilds
+the full wait set, 1-2 ms in the four-node flight stack on a fast machine and up to 13 ms on a
+slow one, so neither a service call nor a client's reply costs one (measured: the few
+hand-overs of one escape trigger used to starve the 500 Hz stream for 10-30 ms in real time,
+enough for the robot's 50 ms command watchdog). QoS-event waitables (incompatible QoS
 warnings) are not waited on; they are served by that machinery on every hand-over and at least
 every ``WAITABLE_PERIOD`` seconds (5 s: a warning a few seconds late costs nothing, while the
 hand-overs at 4 per second, 0.1-1.1 ms each in the flight-stack container, were measured among
@@ -213,8 +215,8 @@ class TickExecutor(SingleThreadedExecutor):
         finally:
             if intra is not None:
                 intra.release()
-        # The executor's own guard only wakes the wait (a node added, a task done, shutdown;
-        # a future's done-callback becomes a task): work for the base only when a task waits.
+        # The executor's own guard only wakes the wait (a node added, a task done, shutdown):
+        # work for the base only when a task waits.
         if node_guard or (guards_ready and self._pending_tasks()):
             self._hand_over()
 
@@ -259,8 +261,12 @@ class TickExecutor(SingleThreadedExecutor):
             future = client.get_pending_request(header.request_id.sequence_number)
         except KeyError:
             return  # the request was cancelled
-        future._set_executor(self)
-        future.set_result(response)  # its done-callbacks become tasks (the base runs them)
+        # No executor set on the future: its done-callbacks run here, now, in this thread, as
+        # the executor's own would run them next, without a task and the hand-over that runs
+        # it (a full wait-set rebuild: 13 ms measured in the flight-stack container on a slow
+        # machine, when policy_node's escape/trigger got its controller's reply). A future an
+        # awaiting task already set up keeps its executor, and its callbacks become tasks.
+        future.set_result(response)
 
     @staticmethod
     def _serve(srv: Any) -> None:
