@@ -557,6 +557,17 @@ def _file_values(entry: NodeEntry, graph: Graph) -> tuple[tuple[str, ...], dict[
             values.update(flatten(load_params(path, node=entry.name)))
         except ConfigError as exc:
             raise GraphError(exc.source, exc.key, exc.problem) from exc
+    # The flight-stack nodes also read their ``node.*`` settings from stack_nodes.yaml by
+    # themselves, whatever files they are given (the section named by the executable,
+    # `flapping_flight.nodes.stack_nodes.node_settings`): a graph's ``parameters`` and
+    # ``--set`` may override those too.
+    from flapping_flight.nodes.stack_nodes import NODES_FILE
+    try:
+        implicit = flatten(load_params(NODES_FILE, node=entry.executable))
+    except ConfigError as exc:
+        raise GraphError(exc.source, exc.key, exc.problem) from exc
+    for key, value in implicit.items():
+        values.setdefault(key, value)
     return tuple(files), values
 
 

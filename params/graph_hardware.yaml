@@ -44,7 +44,9 @@ nodes:
     executable: controller_node
     process: flight_stack
     params: [stack.yaml]
-    parameters: {use_sim_time: false}
+    # Never hold a command back for a late policy residual: the robot's watchdog cuts the
+    # motors 50 ms after the last command, and the controller flies its own law without it.
+    parameters: {use_sim_time: false, node.residual_wait: 0.0}
     required: true
     rt_priority: 5
   - name: policy_node

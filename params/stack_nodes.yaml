@@ -24,5 +24,5 @@ controller_node:
       telemetry_decimation: 1       # ticks; 1 = controller/state at 500 Hz (ARCHITECTURE.md 3)
       # Lockstep: how long the controller waits for the armed policy's residual of the previous
       # tick. Four times the worst one-hop latency measured on these machines (~12 ms,
-      # RCLPY_PERF.md); paid only when the policy fails. 0 = never wait (real time, hardware).
+      # RCLPY_PERF.md); paid only when the policy fails. 0 = never wait (graph_hardware.yaml).
       residual_wait: 0.05           # s wall

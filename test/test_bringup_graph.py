@@ -65,6 +65,9 @@ def test_hardware_graph_swaps_the_plant_and_runs_on_wall_time() -> None:
     launches = plan(hw, LaunchOptions(record=True))
     assert all(dict(launch.parameters)['use_sim_time'] is False for launch in launches)
     assert hw.entry('hardware_bridge_node').required
+    # The robot's watchdog: the controller never holds a command back for a late residual.
+    by_name = {launch.name: dict(launch.parameters) for launch in launches}
+    assert by_name['controller_node']['node.residual_wait'] == 0.0
     # No simulator options on the robot.
     with pytest.raises(GraphError, match='graph hardware has no --seed option'):
         plan(hw, LaunchOptions(seed=1))
@@ -123,6 +126,18 @@ def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> No
     unrecorded = {launch.name: launch for launch in plan(load_graph('sim'))}
     assert not {'node.lockstep_max_rtf', 'node.await_recorder'} & set(
         dict(unrecorded['sim_node'].parameters))
+
+
+def test_set_reaches_the_node_settings_a_stack_node_reads_by_itself() -> None:
+    # controller_node reads node.* from stack_nodes.yaml though the graph gives it stack.yaml.
+    launches = {launch.name: launch for launch in plan(load_graph('sim'), LaunchOptions(
+        sets=('controller_node.node.residual_wait=1',)))}
+    wait = dict(launches['controller_node'].parameters)['node.residual_wait']
+    assert wait == 1.0 and isinstance(wait, float)
+    with pytest.raises(GraphError, match='expected a number'):
+        plan(load_graph('sim'), LaunchOptions(sets=('controller_node.node.residual_wait=x',)))
+    with pytest.raises(GraphError, match="no parameter 'node.residual_wait'"):
+        plan(load_graph('sim'), LaunchOptions(sets=('policy_node.node.residual_wait=1',)))
 
 
 def test_only_starts_a_subset_and_checks_names() -> None:
