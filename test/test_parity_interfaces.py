@@ -186,6 +186,7 @@ def test_imu_and_mag_messages_have_the_same_frame_and_layout(nodes):
     emu = load_emulator_params()
     enc = p.Encoder.for_robot(emu.link, emu.scale)
     _spin_until(executor, lambda: robot.recv() != b'')
+    sent = nodes['bridge'].get_clock().now().nanoseconds * 1e-9
     for k in (1, 2):
         robot.send(enc.encode(p.ImuReport(1000 * k, np.array([0.1, 0.2, 0.3]),
                                           np.array([0.0, 0.0, 9.81]),
@@ -211,9 +212,10 @@ def test_imu_and_mag_messages_have_the_same_frame_and_layout(nodes):
     assert [tuple(m.orientation_covariance) for m in hw_imu[:1]] == [
         tuple(m.orientation_covariance) for m in sim_imu[:1]]
     assert hw_imu[0].linear_acceleration.z == pytest.approx(9.81, rel=1e-6)
+    # On the node's (wall) clock: after the robot sent the samples, never after their arrival.
     bridge_now = nodes['bridge'].get_clock().now().nanoseconds * 1e-9
     stamp = hw_imu[-1].header.stamp
-    assert 0.0 < bridge_now - (stamp.sec + stamp.nanosec * 1e-9) < 5.0   # the node clock
+    assert sent <= stamp.sec + stamp.nanosec * 1e-9 <= bridge_now
 
 
 def _vector(msg) -> tuple[float, ...]:
