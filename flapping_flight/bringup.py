@@ -47,6 +47,7 @@ from typing import Any, Callable, Iterable, Mapping, TextIO
 from flapping_flight.config import (build, ConfigError, flatten, load_params, params_dir,
                                     resolve, spec)
 from flapping_flight.nodes.container import EXECUTABLE as CONTAINER, NODE_CLASSES
+from flapping_flight.realtime import DAMON_ADMIN, damon_reclaimers, damon_warnings
 import yaml
 
 PACKAGE = 'flapping_flight'
@@ -863,6 +864,18 @@ def rt_refusal(priority: int = 1) -> str | None:
     return lines[-1] if lines else f'exit code {probe.returncode}'
 
 
+def realtime_warnings(launches: Iterable[Launch],
+                      damon_root: str | os.PathLike = DAMON_ADMIN) -> list[str]:
+    """Return what on this machine outranks a graph's real-time processes (none: empty).
+
+    Only for a graph with an ``rt_priority``: a running DAMON kdamond that reclaims pages
+    (`flapping_flight.realtime`), whose stalls no SCHED_FIFO priority avoids.
+    """
+    if not any(launch.rt_priority for launch in launches):
+        return []
+    return damon_warnings(damon_reclaimers(damon_root))
+
+
 def launch_prefix(launch: Launch, rt_granted: bool) -> str:
     """Return the command prefix of `launch` under ros2 launch: ``nice -n N``, ``chrt -f N``."""
     if launch.nice:
@@ -1250,6 +1263,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if sys.stderr.isatty() and 'RCUTILS_COLORIZED_OUTPUT' not in env:
         env['RCUTILS_COLORIZED_OUTPUT'] = '1'
+    for warning in realtime_warnings(launches):
+        sys.stderr.write(f'[launch] warning: {warning}\n')
     launcher = Launcher(launches, executables, graph.shutdown, env=env)
     return launcher.run()
 

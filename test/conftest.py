@@ -4,12 +4,16 @@ Every test process gets its own ROS domain (100-199, from its pid) with discover
 localhost, so parallel runs on one machine never see each other's nodes. A test that needs a
 fixed domain sets ``ROS_DOMAIN_ID`` itself (``monkeypatch.setenv``) from its assigned range.
 Tests marked ``@pytest.mark.ros`` are skipped when rclpy is not installed. The default per-test
-timeout (pytest-timeout) is set in setup.cfg ``[tool:pytest]``.
+timeout (pytest-timeout) is set in setup.cfg ``[tool:pytest]``. The `damon_stopped` fixture
+stops DAMON's page reclaim for a module of wall-clock-bound tests (as test/bridge_flight.py does
+for each flight).
 """
 
 import importlib.util
 import os
+import sys
 
+from flapping_flight.realtime import paused_damon, stopped_note
 import pytest
 
 GENERIC_DOMAIN_FIRST = 100
@@ -42,3 +46,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def ros_domain_id() -> int:
     """Return the ROS domain id this test process uses."""
     return int(os.environ['ROS_DOMAIN_ID'])
+
+
+@pytest.fixture(scope='module')
+def damon_stopped(request: pytest.FixtureRequest):
+    """Stop the page-reclaiming DAMON kdamonds we may stop for this module; start them after.
+
+    Their reclaim stalls the test machines for 20-50 ms at a time whatever the priority
+    (`flapping_flight.realtime`); stderr names what was stopped.
+    """
+    with paused_damon() as stopped:
+        if stopped:
+            sys.stderr.write(stopped_note(stopped, request.module.__name__) + '\n')
+        yield stopped

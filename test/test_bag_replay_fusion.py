@@ -44,7 +44,8 @@ import numpy as np
 import pytest
 import yaml
 
-pytestmark = pytest.mark.ros
+# A 20-50 ms stall of the machine loses samples of the replay (its keep-last queues).
+pytestmark = [pytest.mark.ros, pytest.mark.usefixtures('damon_stopped')]
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent

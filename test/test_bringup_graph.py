@@ -99,6 +99,23 @@ def test_real_time_priority_applies_only_while_the_graph_runs_in_real_time() -> 
     assert bringup.launch_prefix(hw_launches['recorder_node'], True) == 'nice -n 10'
 
 
+def test_a_real_time_graph_is_warned_of_damon_reclaim_and_a_lockstep_one_is_not(
+        tmp_path: Path) -> None:
+    kdamond = tmp_path / 'kdamonds' / '0'
+    (kdamond / 'contexts' / '0' / 'schemes' / '0').mkdir(parents=True)
+    (kdamond / 'state').write_text('on\n')
+    (kdamond / 'contexts' / '0' / 'operations').write_text('paddr\n')
+    (kdamond / 'contexts' / '0' / 'schemes' / '0' / 'action').write_text('pageout\n')
+    hw = bringup.processes(plan(load_graph('hardware')))
+    lockstep = bringup.processes(plan(load_graph('sim')))
+    warning, = bringup.realtime_warnings(hw, tmp_path)
+    assert f'echo off > {kdamond}/state' in warning
+    assert bringup.realtime_warnings(lockstep, tmp_path) == []
+    assert bringup.realtime_warnings(hw, tmp_path / 'no_damon') == []
+    (kdamond / 'state').write_text('off\n')
+    assert bringup.realtime_warnings(hw, tmp_path) == []
+
+
 def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> None:
     bag = tmp_path / 'run.mcap'
     launches = {launch.name: launch for launch in plan(load_graph('sim'), LaunchOptions(
