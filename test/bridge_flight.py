@@ -29,6 +29,7 @@ import time
 from flapping_flight.escape import load_escape_config
 from flapping_flight.interfaces import (ARM, DIAGNOSTICS, ESCAPE_TRIGGER, MOCAP_POSE,
                                         qos_profile, TAKEOFF)
+from flapping_flight.realtime import paused_damon, stopped_note
 from flapping_flight.stack import load_stack_config
 import numpy as np
 
@@ -45,6 +46,7 @@ TRIGGER_TIMEOUT = 10.0       # s, escape/trigger asked again until the hover is 
 RT_PRIORITY = 10             # SCHED_FIFO priority of the emulator, when permitted
 SENTINEL_PRIORITY = 50       # SCHED_FIFO priority of the stall sentinels, above every process
 MACHINE_STALL = 0.02         # s: a sentinel woken this late saw its CPU taken from the machine
+SENTINEL_PERIOD = 0.005      # s between a sentinel's wake-ups (at 1 ms the two took 0.09 core)
 MACHINE_RETRIES = 2          # flights flown again after a failure during a machine stall
 SEQ = load_stack_config().controller.reference.sequencer
 #: A supervisor mode change, as controller_node logs it (through the launcher's prefix).
@@ -148,7 +150,8 @@ class Monitor:
 
     def __init__(self) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+
+        from flapping_flight.nodes.runner import make_executor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=DOMAIN_ID)
@@ -166,7 +169,9 @@ class Monitor:
         self.clients = {s.name: self.node.create_client(s.srv_type, s.name)
                         for s in (ARM, TAKEOFF, ESCAPE_TRIGGER)}
         self.watched: list[Process] = []        # a wait fails as soon as one of them exits
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # The graph's own executor: rclpy's rebuilds its wait set for every message, and at
+        # 200 Hz of mocap this process took a fifth of a core from a saturated 2-core machine.
+        self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -257,13 +262,14 @@ def _rt_option() -> list[str]:
 
 SENTINEL = """
 import os, sys, time
-cpu, priority, limit = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+cpu, priority, limit, period = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(
+    sys.argv[4])
 os.sched_setaffinity(0, {cpu})
 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 print('sentinel up', flush=True)
 due = time.monotonic()
 while True:
-    due += 0.001
+    due += period
     delay = due - time.monotonic()
     if delay > 0:
         time.sleep(delay)
@@ -275,7 +281,7 @@ while True:
 
 
 class Sentinels:
-    """One process per CPU, pinned, at the highest real-time priority, waking every 1 ms.
+    """One process per CPU, pinned, at the highest real-time priority, waking every 5 ms.
 
     Nothing on the machine can delay them but the machine itself (the hypervisor taking the
     virtual CPU, an interrupt storm): a sentinel woken `MACHINE_STALL` late saw that CPU stop
@@ -292,7 +298,8 @@ class Sentinels:
             return
         for cpu in sorted(os.sched_getaffinity(0)):
             self.procs.append(Process([sys.executable, '-c', SENTINEL, str(cpu),
-                                       str(SENTINEL_PRIORITY), str(MACHINE_STALL)], env))
+                                       str(SENTINEL_PRIORITY), str(MACHINE_STALL),
+                                       str(SENTINEL_PERIOD)], env))
         for proc in self.procs:
             proc.wait_for('sentinel up', 10.0)
 
@@ -315,26 +322,31 @@ class Sentinels:
 def fly(link: str, cut: bool, escape: bool = False) -> None:
     """Fly `_fly_once`; again (`MACHINE_RETRIES` at most) only after a machine stall.
 
-    A failed flight is flown again only when the `Sentinels` saw the machine itself stall
-    during it, and stderr says so; any other failure fails at once.
+    DAMON's page reclaim, which stalls these test machines for 20-50 ms at a time whatever the
+    priority (`flapping_flight.realtime`), is stopped for the flights where we may stop it,
+    and stderr says so. A failed flight is flown again only when the `Sentinels` saw the
+    machine itself stall during it, and stderr says so; any other failure fails at once.
     """
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID))
-    for attempt in range(MACHINE_RETRIES + 1):
-        sentinels = Sentinels(env)
-        try:
-            _fly_once(link, cut, escape, env)
-            return
-        except AssertionError as exc:
-            stalls = sentinels.stalls()
-            if not stalls or attempt == MACHINE_RETRIES:
-                raise
-            what = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
-            sys.stderr.write(f'flight {attempt + 1} failed ({what}) '
-                             f'while the machine stalled: ' + ', '.join(
-                                 f'{length * 1e3:.0f} ms at {start:.3f}'
-                                 for start, length in stalls) + '; flying again\n')
-        finally:
-            sentinels.close()
+    with paused_damon() as stopped:
+        if stopped:
+            sys.stderr.write(stopped_note(stopped, 'the flights') + '\n')
+        for attempt in range(MACHINE_RETRIES + 1):
+            sentinels = Sentinels(env)
+            try:
+                _fly_once(link, cut, escape, env)
+                return
+            except AssertionError as exc:
+                stalls = sentinels.stalls()
+                if not stalls or attempt == MACHINE_RETRIES:
+                    raise
+                what = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+                sys.stderr.write(f'flight {attempt + 1} failed ({what}) '
+                                 f'while the machine stalled: ' + ', '.join(
+                                     f'{length * 1e3:.0f} ms at {start:.3f}'
+                                     for start, length in stalls) + '; flying again\n')
+            finally:
+                sentinels.close()
 
 
 def _fly_once(link: str, cut: bool, escape: bool, env: dict[str, str]) -> None:
