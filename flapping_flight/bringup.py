@@ -47,7 +47,8 @@ from typing import Any, Callable, Iterable, Mapping, TextIO
 from flapping_flight.config import (build, ConfigError, flatten, load_params, params_dir,
                                     resolve, spec)
 from flapping_flight.nodes.container import EXECUTABLE as CONTAINER, NODE_CLASSES
-from flapping_flight.realtime import DAMON_ADMIN, damon_reclaimers, damon_warnings
+from flapping_flight.realtime import (DAMON_ADMIN, damon_reclaimers, damon_warnings,
+                                      LOWEST_FIFO, lowest_fifo)
 import yaml
 
 PACKAGE = 'flapping_flight'
@@ -1067,6 +1068,11 @@ class Launcher:
 
     # -------------------------------------------------------------------- children
     def _start_all(self) -> bool:
+        if any(launch.rt_priority for launch in self.launches) and lowest_fifo():
+            # A normal process that real-time nodes starve gets the CPU back from the kernel's
+            # fair server, above them all, for up to 50 ms at once (flapping_flight/realtime.py).
+            self.log(f'launcher at SCHED_FIFO {LOWEST_FIFO}, below its real-time nodes; the '
+                     f'nodes start on normal scheduling and take their own priority')
         for launch in self.launches:
             cmd = launch.command(self.executables[launch.name])
             try:

@@ -1,16 +1,26 @@
-"""What the machine does to real-time processes: DAMON's page reclaim, found and stopped.
+"""What the kernel does to real-time processes, and how we keep out of its way.
 
-Linux's DAMON (``/sys/kernel/mm/damon/admin``) can run a kernel thread, a *kdamond*, that
-monitors memory accesses and applies schemes to what it finds cold: ``pageout`` reclaims it.
-Measured on the 2-core Firecracker VMs this project is tested on (sessions 14-15, README "The
-hardware bridge"): with a ``paddr`` ``pageout`` scheme running (quota 50 ms of reclaim per
-second), the stall sentinels of test/bridge_flight.py, pinned at SCHED_FIFO 50 where nothing of
-ours can delay them, woke 21-51 ms late in 3 of 16 bridge flights of session 15 (40-50 ms in
-most of session 14's); with it stopped, in none of 18. A stall that long outlasts the bridge's
-20 ms command age limit, and the robot's 50 ms watchdog may cut the motors. No scheduling
-priority outranks the kernel's reclaim, so a real-time graph warns about it
-(`damon_warnings`), and the test harness, where it may write sysfs, stops it for its flights
-(`paused_damon`) and starts it again after.
+**The fair server.** Linux (6.12 and later; this project's test VMs run 7.3) guarantees normal
+(SCHED_OTHER) tasks 50 ms of every second per CPU: when SCHED_FIFO tasks have kept a runnable
+normal task off a CPU, its *fair server*, a deadline task above every FIFO priority, runs the
+normal tasks there for up to that 50 ms at once. Measured here (session 15): a FIFO 5 busy
+loop and a normal busy loop pinned to one CPU, with a FIFO 50 sentinel waking every 5 ms on
+it: the sentinel and the FIFO loop stopped for 50-54 ms once a second; without the normal
+loop, never. A saturated machine running real-time nodes beside normal processes (a launcher
+forwarding logs, a test's monitor node, kernel threads) then sees 50 ms stops of everything
+real-time: past the bridge's 20 ms command age limit and as long as the robot's watchdog. So
+whatever supervises a real-time graph runs at the lowest FIFO priority itself (`lowest_fifo`,
+`fifo_thread`): below every node, and never a normal task starved by them.
+
+**DAMON.** Linux's DAMON (``/sys/kernel/mm/damon/admin``) can run a kernel thread, a
+*kdamond*, that monitors memory accesses and applies schemes to what it finds cold:
+``pageout`` reclaims it. It is a normal task with up to its quota of work a second (50 ms on
+the test VMs, a ``paddr`` ``pageout`` scheme); starved by the real-time nodes, it runs in the
+fair server's 50 ms. The stall sentinels of test/bridge_flight.py (SCHED_FIFO 50) woke 21-51
+ms late in 3 of 16 bridge flights of session 15 with it running (40-50 ms in most of session
+14's), in none of 18 with it stopped (both while the rest of the harness was still a normal
+process). A real-time graph warns of it (`damon_warnings`), and the test harness, where it may
+write sysfs, stops it for its flights (`paused_damon`) and starts it again after.
 
 The reading is a pure function of a sysfs tree (`damon_reclaimers` takes its root), so it is
 tested on a fake one.
@@ -22,11 +32,48 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 import os
 from pathlib import Path
+import sys
 from typing import Iterator
 
+LOWEST_FIFO = 1     # SCHED_FIFO priorities run 1 (lowest) to 99
 DAMON_ADMIN = Path('/sys/kernel/mm/damon/admin')
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
+
+
+def lowest_fifo(reset_on_fork: bool = True) -> bool:
+    """Put the calling thread on SCHED_FIFO `LOWEST_FIFO`; return False where refused.
+
+    `reset_on_fork`: the processes it starts begin on normal scheduling (each then takes its
+    own priority), not on this one.
+    """
+    if not hasattr(os, 'sched_setscheduler') or not sys.platform.startswith('linux'):
+        return False
+    policy = os.SCHED_FIFO | (os.SCHED_RESET_ON_FORK if reset_on_fork else 0)
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(LOWEST_FIFO))
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+@contextmanager
+def fifo_thread() -> Iterator[bool]:
+    """Run the calling thread at SCHED_FIFO `LOWEST_FIFO` for the block; yield whether granted.
+
+    The threads and processes started in the block keep it (a child may take another
+    priority itself); the calling thread gets its own scheduling back after.
+    """
+    if not hasattr(os, 'sched_getscheduler') or not sys.platform.startswith('linux'):
+        yield False
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    granted = lowest_fifo(reset_on_fork=False)
+    try:
+        yield granted
+    finally:
+        if granted:
+            os.sched_setscheduler(0, policy, param)
 
 
 @dataclass(frozen=True)

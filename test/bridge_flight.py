@@ -29,7 +29,7 @@ import time
 from flapping_flight.escape import load_escape_config
 from flapping_flight.interfaces import (ARM, DIAGNOSTICS, ESCAPE_TRIGGER, MOCAP_POSE,
                                         qos_profile, TAKEOFF)
-from flapping_flight.realtime import paused_damon, stopped_note
+from flapping_flight.realtime import fifo_thread, paused_damon, stopped_note
 from flapping_flight.stack import load_stack_config
 import numpy as np
 
@@ -328,7 +328,10 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
     machine itself stall during it, and stderr says so; any other failure fails at once.
     """
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID))
-    with paused_damon() as stopped:
+    # This thread, the monitor's threads and the processes it starts run at the lowest FIFO
+    # priority where granted: as normal tasks starved by the real-time graph they would get
+    # the kernel's fair server, which stops every real-time task for up to 50 ms at once.
+    with paused_damon() as stopped, fifo_thread():
         if stopped:
             sys.stderr.write(stopped_note(stopped, 'the flights') + '\n')
         for attempt in range(MACHINE_RETRIES + 1):

@@ -64,16 +64,28 @@ def test_nice_lowers_the_priority_of_that_node_only(dummies) -> None:
 
 
 def test_rt_priority_runs_that_node_sched_fifo_where_granted(dummies) -> None:
+    import os
     from flapping_flight.bringup import rt_refusal
     tmp, env = dummies
     graph = write_graph(tmp, [{'name': 'flight', 'rt_priority': 3}, {'name': 'logger'}])
-    code, out, err = _run_until_sigint(graph, env, tmp, ['flight', 'logger'])
+    proc = start_launcher(graph, env)
+    pids = {}
+    try:
+        pids = wait_for_pids(tmp / 'logs', ['flight', 'logger'])
+        launcher = (os.sched_getscheduler(proc.pid), os.sched_getparam(proc.pid).sched_priority)
+        code, out, err, _ = stop(proc, signal.SIGINT)
+    finally:
+        kill_all(proc, pids)
     assert code == 0, err
+    # Started by a launcher on SCHED_FIFO, a node without a priority is on normal scheduling.
     assert '[logger] logger scheduler other' in out.splitlines()
     refused = rt_refusal(3)
     if refused is None:
         assert '[flight] flight scheduler fifo 3' in out.splitlines()
         assert re.search(r'started flight \(pid \d+, SCHED_FIFO 3\)', err), err
+        # The launcher itself at the lowest FIFO priority: never a normal task they starve.
+        assert launcher == (os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, 1), launcher
+        assert 'launcher at SCHED_FIFO 1, below its real-time nodes' in err
     else:   # a machine that refuses it: said so, and the node runs anyway
         assert '[flight] flight scheduler other' in out.splitlines()
         assert re.search(r'started flight \(pid \d+; SCHED_FIFO 3 refused, normal scheduling\)',

@@ -1,8 +1,13 @@
-"""DAMON's page reclaim found, warned about and stopped for a flight, on a fake sysfs tree."""
+"""flapping_flight.realtime: DAMON's reclaim found and stopped (on a fake sysfs tree); FIFO 1."""
 
+import os
 from pathlib import Path
+import threading
 
-from flapping_flight.realtime import damon_reclaimers, damon_warnings, paused_damon
+from flapping_flight.bringup import rt_refusal
+from flapping_flight.realtime import (damon_reclaimers, damon_warnings, fifo_thread,
+                                      LOWEST_FIFO, paused_damon)
+import pytest
 
 
 def _kdamond(root: Path, k: int, state: str, contexts: list[tuple[str, list[str]]]) -> Path:
@@ -80,3 +85,23 @@ def test_one_we_may_not_stop_is_left_running(tmp_path, monkeypatch):
         assert [k.path for k in stopped] == [free]
         assert (locked / 'state').read_text() == 'on\n'
     assert (free / 'state').read_text() == 'on\n'
+
+
+def test_fifo_thread_lends_its_priority_to_the_threads_it_starts_then_gives_it_back():
+    if rt_refusal(LOWEST_FIFO) is not None:
+        pytest.skip(f'SCHED_FIFO refused here: {rt_refusal(LOWEST_FIFO)}')
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    seen = []
+
+    def record():
+        seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+
+    with fifo_thread() as granted:
+        assert granted
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (
+            os.SCHED_FIFO, LOWEST_FIFO)
+        thread = threading.Thread(target=record)
+        thread.start()
+        thread.join()
+    assert seen == [(os.SCHED_FIFO, LOWEST_FIFO)]
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
