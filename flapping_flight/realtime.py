@@ -18,9 +18,11 @@ whatever supervises a real-time graph runs at the lowest FIFO priority itself (`
 the test VMs, a ``paddr`` ``pageout`` scheme); starved by the real-time nodes, it runs in the
 fair server's 50 ms. The stall sentinels of test/bridge_flight.py (SCHED_FIFO 50) woke 21-51
 ms late in 3 of 16 bridge flights of session 15 with it running (40-50 ms in most of session
-14's), in none of 18 with it stopped (both while the rest of the harness was still a normal
-process). A real-time graph warns of it (`damon_warnings`), and the test harness, where it may
-write sysfs, stops it for its flights (`paused_damon`) and starts it again after.
+14's) and in none of 18 with it stopped, in one hour; in a slower hour, in 8 of 24 with it
+stopped (all while the rest of the harness was still a normal process): one of the tasks the
+fair server runs, not the only one. A real-time graph warns of it (`damon_warnings`), and the
+test harness, where it may write sysfs, stops it for its flights (`paused_damon`) and starts
+it again after.
 
 The reading is a pure function of a sysfs tree (`damon_reclaimers` takes its root), so it is
 tested on a fake one.
@@ -130,9 +132,10 @@ def damon_reclaimers(root: str | os.PathLike = DAMON_ADMIN) -> list[Kdamond]:
 
 def damon_warnings(kdamonds: list[Kdamond]) -> list[str]:
     """Return one warning per kdamond, naming the file that stops it."""
-    return [f'{k.describe()} is running: its page reclaim has stopped this kind of machine for '
-            f"20-50 ms at a time whatever the real-time priority, longer than the bridge's "
-            f'command age limit; for real-time flights stop it: echo off > {k.state}'
+    return [f'{k.describe()} is running: a normal kernel thread with up to 50 ms of page reclaim '
+            f'a second, which, starved by real-time nodes, the kernel runs above them all for as '
+            f"long (stalls of 20-50 ms here, past the bridge's command age limit); for "
+            f'real-time flights stop it: echo off > {k.state}'
             for k in kdamonds]
 
 
@@ -141,7 +144,7 @@ def stopped_note(kdamonds: list[Kdamond], what: str) -> str:
     if not kdamonds:
         return ''
     return (', '.join(k.describe() for k in kdamonds) + f' stopped for {what} (its page '
-            f'reclaim stalls this machine for 20-50 ms); started again after')
+            f'reclaim, starved, runs above every real-time task); started again after')
 
 
 @contextmanager

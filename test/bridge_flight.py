@@ -283,12 +283,14 @@ while True:
 class Sentinels:
     """One process per CPU, pinned, at the highest real-time priority, waking every 5 ms.
 
-    Nothing on the machine can delay them but the machine itself (the hypervisor taking the
-    virtual CPU, an interrupt storm): a sentinel woken `MACHINE_STALL` late saw that CPU stop
-    for everyone. On a real robot the firmware runs on a microcontroller of its own; here the
-    emulated robot, the bridge and the stack stop together, and a stop longer than the
-    command age limit can end in the robot's watchdog cut whatever the stack does. Without
-    the SCHED_FIFO grant there are no sentinels, and nothing counts as a machine stall.
+    No process of ours can delay them, only the machine (the hypervisor taking the virtual
+    CPU, an interrupt storm) or the kernel (its fair server running starved normal tasks, its
+    kernel threads among them, above every real-time priority: `flapping_flight.realtime`):
+    a sentinel woken `MACHINE_STALL` late saw that CPU stop for everyone. On a real robot the
+    firmware runs on a microcontroller of its own; here the emulated robot, the bridge and the
+    stack stop together, and a stop longer than the command age limit can end in the robot's
+    watchdog cut whatever the stack does. Without the SCHED_FIFO grant there are no sentinels,
+    and nothing counts as a machine stall.
     """
 
     def __init__(self, env: dict[str, str]) -> None:
@@ -322,8 +324,8 @@ class Sentinels:
 def fly(link: str, cut: bool, escape: bool = False) -> None:
     """Fly `_fly_once`; again (`MACHINE_RETRIES` at most) only after a machine stall.
 
-    DAMON's page reclaim, which stalls these test machines for 20-50 ms at a time whatever the
-    priority (`flapping_flight.realtime`), is stopped for the flights where we may stop it,
+    DAMON's page reclaim, which the kernel runs above every real-time task once the graph has
+    starved it (`flapping_flight.realtime`), is stopped for the flights where we may stop it,
     and stderr says so. A failed flight is flown again only when the `Sentinels` saw the
     machine itself stall during it, and stderr says so; any other failure fails at once.
     """
