@@ -23,8 +23,9 @@ node starved of CPU for longer than its queues last loses samples, and one lost 
 attitude by 0.01-1 deg for seconds. A replay whose nodes provably did not see every sample
 (missing ticks, a tick's mean specific force not the recorded one, the nodes' own counters) is
 played once more, slower; a replay without such a loss must agree, or the test fails. It fails
-too when both replays lost samples, as they do when another job's lockstep graph runs flat out
-beside this test (load 7-13 on the 2 cores). Wall time: 15-25 s of flight, 25-35 s per replay.
+too when every replay lost samples, as they do when another job's lockstep graph runs flat out
+beside this test (load 7-13 on the 2 cores). Wall time: 15-25 s of flight, 25-35 s per replay
+(75 s at the slowest).
 """
 
 from __future__ import annotations
@@ -65,8 +66,10 @@ PLAY_MARGIN = 30.0        # s wall a playback may take beyond its own duration (
 # Sim time per wall second of each replay attempt (the player's rate is this divided by the
 # flight's own pace: its bag is timed in wall seconds). The lockstep flight runs at 1-3x real
 # time, with back pressure; a replay has none. Measured at load 2-3: at 0.35x three replays in
-# five lost samples, at 0.175x none of five did.
-SIM_PACES = (0.2, 0.14)
+# five lost samples, at 0.175x none of five did. Session 15, in a fresh clone: both lost
+# samples on two flights (10-31 MARG ticks each, stalls of 40-60 ms in the replay nodes), so a
+# third attempt at 0.08x leaves the keep-last 10 queues 125 ms.
+SIM_PACES = (0.2, 0.14, 0.08)
 START_DELAY = 2.5         # s wall: the player's wait for discovery before the first message
 MOCAP_MARGIN = 0.1        # s: a pose is surely delivered this long after its capture (25 ms)
 
@@ -84,10 +87,10 @@ MOCAP_MARGIN = 0.1        # s: a pose is surely delivered this long after its ca
 # time) they are equal again. Without the pose stream (the negative control: median 0.3-0.9 m,
 # p95 3-6 m off) or with a wrong one the estimate never re-joins: no tick equal, one run as long
 # as the flight (~2300 ticks). A wrong remap leaves /replay/* empty (matched fraction 0).
-# Session 15, one fresh-clone run: a second flight's slower replay, every loss check clean
-# (all ticks, the same IMU samples in each, no MARG counter), differed by up to 0.00086 deg
-# (cause not found: the magnetometer's order against the IMU in the recorder's log was the
-# stamps' own). 0.005 deg lets that pass and still fails a replay that lost one IMU sample.
+# Session 15: clean replays (all ticks, the same IMU samples in each, no MARG counter) differed
+# by up to 0.00086 deg (a fresh clone) and 0.00069 deg (cause not found: the magnetometer's
+# order against the IMU in the recorder's log was the stamps' own). 0.005 deg lets that pass
+# and still fails a replay that lost one IMU sample.
 ATTITUDE_TOL_DEG = 0.005
 POSITION_EQUAL_MM = 1e-3  # "equal" position [mm]
 POSITION_EQUAL_FRACTION = 0.5
@@ -494,6 +497,7 @@ def _replays(flight: dict, tmp: Path, strict: bool) -> tuple[list, _Outcome | No
     return attempts, None
 
 
+@pytest.mark.timeout(900)     # two flights, each with up to three replays (75 s at 0.08x)
 def test_replayed_raw_sensors_reproduce_the_recorded_estimates(flight, tmp_path):
     t0 = time.monotonic()
     attempts, outcome = _replays(flight, tmp_path / 'flight1', strict=False)
