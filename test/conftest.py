@@ -52,8 +52,8 @@ def ros_domain_id() -> int:
 def damon_stopped(request: pytest.FixtureRequest):
     """Stop the page-reclaiming DAMON kdamonds we may stop for this module; start them after.
 
-    Their reclaim stalls the test machines for 20-50 ms at a time whatever the priority
-    (`flapping_flight.realtime`); stderr names what was stopped.
+    Their reclaim takes up to 50 ms of CPU a second from wall-clock-bound tests, and starved by
+    real-time tasks runs above them (`flapping_flight.realtime`); stderr names what was stopped.
     """
     with paused_damon() as stopped:
         if stopped:
