@@ -18,3 +18,6 @@ sim_node:
       # it starts anyway, warned.
       await_recorder: ''
       recorder_wait: 10.0         # s wall
+      # ...and then this much more: the controller's publisher matches the recorder in its own
+      # process's discovery, after this node has seen the recorder's subscription.
+      recorder_settle: 0.5        # s wall

@@ -75,6 +75,8 @@ class SimNodeConfig:
                                'and wingbeat_cmd (empty: no wait)')
     recorder_wait: float = spec('s', 'wall wait for await_recorder, then start without it',
                                 lo=0.0)
+    recorder_settle: float = spec('s', 'wall wait after await_recorder subscribes, for the '
+                                  'publishers of other processes to match it', lo=0.0)
 
 
 #: Real time: received commands kept, in ticks behind the newest (the stale rule is far shorter).
@@ -119,6 +121,7 @@ class SimNode(Node):
         self._reset_plant(cfg.seed)
         self._started = False
         self._seen_controller = None
+        self._recorder_seen = None
         self._stopped = False       # the plant failed: no more ticks
         self._pacing = False        # ticks paced to the wall clock (realtime, or commands lost)
         self._next_due = 0.0        # time.monotonic() at which the next paced tick is due
@@ -295,15 +298,21 @@ class SimNode(Node):
         topics up to 2.4 s late (measured), and that much of them was missing from the bag. It
         subscribes the topics of a process it discovers in one pass, so its subscriptions to
         imu/data_raw (this node's) and wingbeat_cmd (the controller's) mean both are recorded
-        (not /clock: a recorder on sim time subscribes it for its clock from the start). Given
-        up after `recorder_wait`, with a warning (a recorder told to leave either out).
+        (not /clock: a recorder on sim time subscribes it for its clock from the start). This
+        node seeing the recorder's wingbeat_cmd subscription does not mean the controller's
+        publisher has matched it (a fresh-clone run lost the first 8 commands, 16 ms of sim time,
+        that way): the plant waits `recorder_settle` more. Given up after `recorder_wait`, with
+        a warning (a recorder told to leave either out).
         """
         if not cfg.await_recorder:
             return True
-        if all(any(info.node_name == cfg.await_recorder
-                   for info in self.get_subscriptions_info_by_topic(topic))
-               for topic in (IMU_RAW.name, WINGBEAT_CMD.name)):
-            return True
+        if self._recorder_seen is None and all(
+                any(info.node_name == cfg.await_recorder
+                    for info in self.get_subscriptions_info_by_topic(topic))
+                for topic in (IMU_RAW.name, WINGBEAT_CMD.name)):
+            self._recorder_seen = time.monotonic()
+        if self._recorder_seen is not None:
+            return time.monotonic() - self._recorder_seen >= cfg.recorder_settle
         if waited < cfg.recorder_wait:
             return False
         self.get_logger().warning(
