@@ -18,8 +18,11 @@ import threading
 import time
 from typing import Any, Callable
 
+from flapping_flight.nodes.runner import STACK_DUMP_SIGNAL
+
 BIN = Path(sys.executable).parent
 STOP_TIMEOUT = 10.0  # s wall; SIGINT to SIGKILL
+STACK_DUMP_WAIT = 1.0  # s wall for a hung node's stack dump to reach its log
 CLIENT_SETTLE = 0.5  # s wall after a service appears, before the first request
 
 
@@ -62,7 +65,11 @@ class Processes:
         proc.wait(timeout=STOP_TIMEOUT)
 
     def close(self) -> dict[str, int]:
-        """Stop every process (SIGINT, then SIGKILL); return their exit codes."""
+        """Stop every process (SIGINT, then SIGKILL); return their exit codes.
+
+        A node still running `STOP_TIMEOUT` after its SIGINT is first asked for its threads'
+        stacks (the runner's `STACK_DUMP_SIGNAL`), which its log, and so the failure, shows.
+        """
         for proc in self.procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
@@ -72,6 +79,8 @@ class Processes:
             try:
                 codes[name] = proc.wait(timeout=max(0.1, end - time.monotonic()))
             except subprocess.TimeoutExpired:
+                proc.send_signal(STACK_DUMP_SIGNAL)
+                time.sleep(STACK_DUMP_WAIT)
                 proc.kill()
                 codes[name] = proc.wait(timeout=STOP_TIMEOUT)
         return codes

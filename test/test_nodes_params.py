@@ -2,12 +2,15 @@
 
 A node started with an invalid parameter file (out of range, failing the controller's cross-check,
 an unknown key, a wrong type) exits 2 with a message naming the file and the key; a runtime
-update is validated (rejected with the reason, or accepted and applied).
+update is validated (rejected with the reason, or accepted and applied). The runner's stack-dump
+signal prints where a running node is, and the node runs on.
 """
 
 from pathlib import Path
 import subprocess
+import time
 
+from flapping_flight.nodes.runner import STACK_DUMP_SIGNAL
 from nodes_graph import BIN, Probe, Processes
 import pytest
 
@@ -83,3 +86,23 @@ def test_runtime_updates_are_validated(tmp_path: Path):
         probe.close()
     assert codes == {'controller_node': 0, 'marg_fusion_node': 0}, (
         codes, {name: procs.log(name)[-3000:] for name in codes})
+
+
+def test_a_node_dumps_its_stacks_on_the_dump_signal_and_runs_on(
+        tmp_path: Path, ros_domain_id: int):
+    procs = Processes(ros_domain_id, tmp_path)
+    try:
+        proc = procs.start('marg_fusion_node')
+        assert procs.wait_log('marg_fusion_node', 'MARG fusion ready', START), (
+            procs.log('marg_fusion_node'))
+        proc.send_signal(STACK_DUMP_SIGNAL)
+        assert procs.wait_log('marg_fusion_node', 'most recent call first', 10.0), (
+            procs.log('marg_fusion_node'))
+        log = procs.log('marg_fusion_node')
+        # The main thread is in the runner; the node is still running afterwards.
+        assert 'Current thread' in log and 'runner.py' in log, log
+        time.sleep(0.5)
+        assert proc.poll() is None, log
+    finally:
+        codes = procs.close()
+    assert codes == {'marg_fusion_node': 0}, (codes, procs.log('marg_fusion_node')[-3000:])

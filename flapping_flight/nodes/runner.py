@@ -9,11 +9,15 @@ should ours misbehave). The experimental EventsExecutor of rclpy 7.1.6, measured
 fires a timer and never returns from ``spin()`` on SIGINT/SIGTERM, so it is only for
 experiments (``=events``) with nodes without timers. Never the MultiThreadedExecutor. A node
 started with an invalid parameter exits with status 2 and a message naming the file and key.
+A node that hangs can be asked where: ``kill -USR2 <pid>`` (`STACK_DUMP_SIGNAL`) writes the
+Python stack of each of its threads to its stderr and lets it run on.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import os
+import signal
 import sys
 import time
 from typing import Any, Callable, Sequence
@@ -23,6 +27,7 @@ from .params import ParameterFileError
 ENV_EXECUTOR = 'FLAPPING_FLIGHT_EXECUTOR'
 _SIGNAL_RETRIES = 3
 SIGNAL_SHUTDOWN_WAIT = 1.0  # s wall: a stop waits this long at most for the signal's shutdown
+STACK_DUMP_SIGNAL = signal.SIGUSR2  # every thread's Python stack to stderr, the node runs on
 
 
 EXECUTORS = ('tick', 'single', 'events')
@@ -108,6 +113,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
     from rclpy.executors import ExternalShutdownException
 
     signal_stops = (KeyboardInterrupt, ExternalShutdownException, RuntimeError)
+    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
     rclpy.init(args=sys.argv if args is None else args)
     nodes: list[Any] = []
     code = 0
