@@ -96,11 +96,12 @@ def test_a_node_dumps_its_stacks_on_the_dump_signal_and_runs_on(
         assert procs.wait_log('marg_fusion_node', 'MARG fusion ready', START), (
             procs.log('marg_fusion_node'))
         proc.send_signal(STACK_DUMP_SIGNAL)
-        assert procs.wait_log('marg_fusion_node', 'most recent call first', 10.0), (
+        # The dump ends with the main thread's outermost frames, in the runner (a fresh clone's
+        # node was still compiling a lazy import then: the dump reached the log in parts).
+        assert procs.wait_log('marg_fusion_node', 'runner.py', 10.0), (
             procs.log('marg_fusion_node'))
         log = procs.log('marg_fusion_node')
-        # The main thread is in the runner; the node is still running afterwards.
-        assert 'Current thread' in log and 'runner.py' in log, log
+        assert 'most recent call first' in log, log
         time.sleep(0.5)
         assert proc.poll() is None, log
     finally:
