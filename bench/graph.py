@@ -17,7 +17,10 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    at send and at the echo's callback) after ``WARMUP_PINGS`` discarded ones.
 1b. Machine floor (`machine_floor`, before any graph runs): a lone process at the real-time
    graph's SCHED_FIFO priority wakes every stack period for ``FLOOR_S`` s:
-   ``machine_wakeup_late_p99_ms``, ``machine_lost_ticks_pct`` (wake-ups a whole period late).
+   ``machine_wakeup_late_p99_ms``, ``machine_lost_ticks_pct`` (wake-ups a whole period late),
+   and ``machine_floor_steal_pct``, the share of the machine's CPU time that the hypervisor
+   took meanwhile (``/proc/stat``, `flapping_flight.realtime.CpuTimes`): on this project's VMs
+   the late wake-ups of an idle machine rise with it.
 2. Lockstep (``--mode lockstep``, pipelined by one tick). Take off (``takeoff`` retried until
    the estimators accept it), wait for the controller's diagnostics to report HOVER, then
    ``graph_lockstep_rtf`` = sim seconds / wall seconds between two sim_node /diagnostics
@@ -68,7 +71,9 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    same machine: the publication-to-publication time exactly). Cross-check:
    ``imu_to_cmd_rx_p99_ms`` from their reception timestamps here (it adds this observer's own
    scheduling: in real time the graph runs at SCHED_FIFO and this process does not), and on
-   stderr the same from time.monotonic() in the callbacks.
+   stderr the same from time.monotonic() in the callbacks. Over both windows together,
+   ``realtime_steal_pct`` and ``realtime_idle_pct``: the shares of the machine's CPU time
+   stolen by the hypervisor and left idle, as in 1b.
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
 stderr; the launcher's logs to a temporary folder named there. Every wait is bounded; every
@@ -91,6 +96,7 @@ import sys
 import tempfile
 import time
 
+from flapping_flight.realtime import CpuTimes
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -177,19 +183,27 @@ def machine_floor(period: float) -> dict[str, float]:
     if refused is not None:
         _say(f'machine floor: normal scheduling ({refused})')
         priority = 0
+    before = CpuTimes.now()
     probe = subprocess.run([sys.executable, __file__, '--wakeups', str(FLOOR_S), '--priority',
                             str(priority)], capture_output=True, text=True,
                            timeout=FLOOR_S + 30.0)
     if probe.returncode != 0:
         raise BenchError(f'machine floor: the probe failed: {probe.stderr.strip()}')
+    shares = CpuTimes.now().since(before)
     late = np.array([float(v) for v in probe.stdout.split()])
     lost = int(np.count_nonzero(late > period))
     _say(f'machine floor: {late.size} wake-ups every {period * 1e3:g} ms at '
          f'{f"SCHED_FIFO {priority}" if priority else "normal scheduling"}: late median '
          f'{np.median(late) * 1e3:.3f} p99 {np.percentile(late, 99) * 1e3:.3f} max '
-         f'{late.max() * 1e3:.3f} ms, {lost} more than a period late')
+         f'{late.max() * 1e3:.3f} ms, {lost} more than a period late; {_shares_text(shares)}')
     return {'machine_wakeup_late_p99_ms': float(np.percentile(late, 99) * 1e3),
-            'machine_lost_ticks_pct': 100.0 * lost / late.size}
+            'machine_lost_ticks_pct': 100.0 * lost / late.size,
+            'machine_floor_steal_pct': shares['steal_pct']}
+
+
+def _shares_text(shares: dict[str, float]) -> str:
+    return (f'machine busy {shares["busy_pct"]:.1f} %, idle {shares["idle_pct"]:.1f} %, stolen '
+            f'by the hypervisor {shares["steal_pct"]:.2f} %')
 
 
 # ----------------------------------------------------------------------------- round trip
@@ -481,6 +495,7 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
     proc, log_path = start_graph('realtime', domain, logdir)
     try:
         _say(f'realtime: takeoff: {obs.call_takeoff(proc)}')
+        before = CpuTimes.now()
         first, last = obs.sim_window(REALTIME_SIM_S, proc, 'realtime flight')
         ticks = _counter(last, 'ticks') - _counter(first, 'ticks')
         late = _counter(last, 'late_commands') - _counter(first, 'late_commands')
@@ -496,6 +511,10 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         obs.start_latency()
         obs.sim_window(REALTIME_LATENCY_SIM_S, proc, 'realtime latency window')
         obs.stop_latency()
+        shares = CpuTimes.now().since(before)
+        _say(f'realtime: over both windows {_shares_text(shares)}')
+        out['realtime_steal_pct'] = shares['steal_pct']
+        out['realtime_idle_pct'] = shares['idle_pct']
         lat = obs.latencies(period)
         if lat['dds'].size == 0:
             raise BenchError('realtime: no command matched with an IMU sample')
@@ -583,9 +602,9 @@ def main() -> None:
     names = ('rclpy_roundtrip_p50_ms', 'rclpy_roundtrip_p99_ms', 'graph_lockstep_rtf',
              'graph_lockstep_rtf_observed', 'graph_tick_ms', 'graph_tick_over_bare_roundtrip',
              'imu_to_cmd_lockstep_p50_ms', 'imu_to_cmd_lockstep_p99_ms',
-             'machine_wakeup_late_p99_ms', 'machine_lost_ticks_pct',
+             'machine_wakeup_late_p99_ms', 'machine_lost_ticks_pct', 'machine_floor_steal_pct',
              'realtime_missed_ticks_pct', 'imu_to_cmd_p50_ms', 'imu_to_cmd_p99_ms',
-             'imu_to_cmd_rx_p99_ms')
+             'imu_to_cmd_rx_p99_ms', 'realtime_steal_pct', 'realtime_idle_pct')
     for name in names:
         _figure(name, figures.get(name, math.nan))
     _say(f'done in {time.monotonic() - wall0:.0f} s wall')

@@ -24,8 +24,16 @@ fair server runs, not the only one. A real-time graph warns of it (`damon_warnin
 test harness, where it may write sysfs, stops it for its flights (`paused_damon`) and starts
 it again after.
 
-The reading is a pure function of a sysfs tree (`damon_reclaimers` takes its root), so it is
-tested on a fake one.
+**Steal.** On a virtual machine the hypervisor takes a vCPU away now and then to run other
+guests: ``/proc/stat`` counts that time as *steal*. Nothing inside the guest, whatever its
+priority, runs then. Measured here (session 17), on an idle guest (95 % idle) with a lone
+SCHED_FIFO 5 process waking every 2 ms for 10 s, six times: steal 0.7-4.5 % of the two vCPUs'
+time, and the wake-ups more than a 2 ms tick late rose with it, 11 at 0.7 % to 76 at 4.5 % (of
+5,000; p99 lateness 0.85 to 2.29 ms). `CpuTimes` reads the counters, `CpuTimes.since` the shares
+of a window, so a benchmark can say how much of the machine it did not have.
+
+The readings are pure functions of their input (`damon_reclaimers` takes a sysfs root,
+`CpuTimes.parse` the text of ``/proc/stat``), so they are tested on fakes.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ from typing import Iterator
 
 LOWEST_FIFO = 1     # SCHED_FIFO priorities run 1 (lowest) to 99
 DAMON_ADMIN = Path('/sys/kernel/mm/damon/admin')
+PROC_STAT = Path('/proc/stat')
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
 
@@ -94,6 +103,42 @@ class Kdamond:
     def state(self) -> Path:
         """The file that stops (``off``) and starts (``on``) it."""
         return self.path / 'state'
+
+
+@dataclass(frozen=True)
+class CpuTimes:
+    """The machine's CPU time counters (all CPUs, in clock ticks) from ``/proc/stat``."""
+
+    busy: int       # user, nice, system, irq, softirq (guest time is inside user and nice)
+    idle: int       # idle and iowait
+    steal: int      # taken by the hypervisor
+
+    @classmethod
+    def parse(cls, text: str) -> CpuTimes:
+        """Read the aggregate ``cpu`` line of `text`, the contents of ``/proc/stat``."""
+        for line in text.splitlines():
+            fields = line.split()
+            if fields and fields[0] == 'cpu':
+                if len(fields) < 9 or not all(f.isdigit() for f in fields[1:]):
+                    break
+                user, nice, system, idle, iowait, irq, softirq, steal = map(int, fields[1:9])
+                return cls(user + nice + system + irq + softirq, idle + iowait, steal)
+        raise ValueError('/proc/stat: expected a line "cpu <user> <nice> <system> <idle> '
+                         '<iowait> <irq> <softirq> <steal> ..." of counters')
+
+    @classmethod
+    def now(cls, path: str | os.PathLike = PROC_STAT) -> CpuTimes:
+        """Read the counters now."""
+        return cls.parse(Path(path).read_text())
+
+    def since(self, earlier: CpuTimes) -> dict[str, float]:
+        """Return the shares (%) of busy, idle and steal time between `earlier` and these."""
+        delta = {'busy': self.busy - earlier.busy, 'idle': self.idle - earlier.idle,
+                 'steal': self.steal - earlier.steal}
+        total = sum(delta.values())
+        if total <= 0:
+            raise ValueError('/proc/stat: no CPU time passed between the two readings')
+        return {f'{key}_pct': 100.0 * value / total for key, value in delta.items()}
 
 
 def _read(path: Path) -> str:

@@ -1,11 +1,15 @@
-"""flapping_flight.realtime: DAMON's reclaim found and stopped (on a fake sysfs tree); FIFO 1."""
+"""flapping_flight.realtime: DAMON, FIFO 1 and the hypervisor's steal.
+
+DAMON's reclaim found and stopped (on a fake sysfs tree); the lowest FIFO priority; the steal
+share of a window from two /proc/stat readings.
+"""
 
 import os
 from pathlib import Path
 import threading
 
 from flapping_flight.bringup import rt_refusal
-from flapping_flight.realtime import (damon_reclaimers, damon_warnings, fifo_thread,
+from flapping_flight.realtime import (CpuTimes, damon_reclaimers, damon_warnings, fifo_thread,
                                       LOWEST_FIFO, paused_damon)
 import pytest
 
@@ -105,3 +109,39 @@ def test_fifo_thread_lends_its_priority_to_the_threads_it_starts_then_gives_it_b
         thread.join()
     assert seen == [(os.SCHED_FIFO, LOWEST_FIFO)]
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+
+
+# Two readings of this project's test VM, 10 s apart, a lone FIFO process waking every 2 ms
+# (session 17): 2102 ticks of two CPUs' time, 94 of them stolen.
+STAT_BEFORE = """cpu  90390 780 11763 161923 203 0 212 2707 0 0
+cpu0 45001 390 5900 80950 100 0 150 1350 0 0
+cpu1 45389 390 5863 80973 103 0 62 1357 0 0
+intr 123 0 0
+ctxt 456
+"""
+STAT_AFTER = """cpu  90463 780 11774 163847 203 0 212 2801 0 0
+cpu0 45040 390 5905 81910 100 0 150 1400 0 0
+cpu1 45423 390 5869 81937 103 0 62 1401 0 0
+"""
+
+
+def test_the_steal_share_of_a_window_comes_from_the_aggregate_cpu_line():
+    before, after = CpuTimes.parse(STAT_BEFORE), CpuTimes.parse(STAT_AFTER)
+    assert before == CpuTimes(busy=90390 + 780 + 11763 + 212, idle=161923 + 203, steal=2707)
+    shares = after.since(before)
+    # busy 73 + 11, idle 1924, steal 94 of 2102
+    assert shares['steal_pct'] == pytest.approx(100 * 94 / 2102)
+    assert shares['busy_pct'] == pytest.approx(100 * 84 / 2102)
+    assert shares['idle_pct'] == pytest.approx(100 * 1924 / 2102)
+    assert sum(shares.values()) == pytest.approx(100.0)
+
+
+def test_this_machines_counters_read_and_a_bad_stat_is_refused(tmp_path):
+    first = CpuTimes.now()
+    assert min(first.busy, first.idle, first.steal) >= 0
+    for bad in ('intr 1 2 3\n', 'cpu  1 2 3\n', 'cpu  1 2 x 4 5 6 7 8\n'):
+        (tmp_path / 'stat').write_text(bad)
+        with pytest.raises(ValueError, match='/proc/stat: expected a line "cpu'):
+            CpuTimes.now(tmp_path / 'stat')
+    with pytest.raises(ValueError, match='no CPU time passed'):
+        first.since(first)
