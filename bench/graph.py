@@ -117,6 +117,7 @@ STALL_S = 15.0            # s wall without a sim_node /diagnostics message
 FLOOR_S = 10.0            # s wall of the machine-floor probe's periodic wake-ups
 STOP_S = 12.0             # s wall after SIGINT before SIGKILL (the launcher's own 5 + 3 s)
 SERVICE_S = 10.0          # s wall for one service answer
+LOW_STEAL_PCT = 1.0       # % steal: sim_node's reports split at this for the stderr summary
 
 
 class BenchError(RuntimeError):
@@ -513,6 +514,7 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         obs.stop_latency()
         shares = CpuTimes.now().since(before)
         _say(f'realtime: over both windows {_shares_text(shares)}')
+        _say('realtime: ' + _steal_text(obs.sim[obs.sim.index(first):]))
         out['realtime_steal_pct'] = shares['steal_pct']
         out['realtime_idle_pct'] = shares['idle_pct']
         lat = obs.latencies(period)
@@ -526,6 +528,27 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         obs.stop_latency()
         stop_graph(proc, log_path)
     return out
+
+
+def _steal_text(entries) -> str:
+    """Say how sim_node's missed ticks fell on its 1 Hz reports of the hypervisor's steal."""
+    pairs = []
+    for a, b in zip(entries, entries[1:]):
+        steal = b[2].get('machine_steal_pct')
+        if steal is None:
+            return 'no machine_steal_pct in sim_node /diagnostics (no Linux /proc/stat)'
+        missed = sum(_counter(b, k) - _counter(a, k) for k in ('late_commands', 'lost_ticks'))
+        ticks = _counter(b, 'ticks') - _counter(a, 'ticks')
+        pairs.append((float(steal), missed, ticks))
+    parts = []
+    for what, keep in ((f'steal < {LOW_STEAL_PCT:g} %', lambda v: v < LOW_STEAL_PCT),
+                       (f'steal >= {LOW_STEAL_PCT:g} %', lambda v: v >= LOW_STEAL_PCT)):
+        chosen = [(m, t) for v, m, t in pairs if keep(v)]
+        missed, ticks = sum(m for m, _ in chosen), sum(t for _, t in chosen)
+        parts.append(f'{len(chosen)} reports with {what}: {missed:.0f} of {ticks:.0f} ticks missed'
+                     f' ({100.0 * missed / max(ticks, 1.0):.3f} %)')
+    return ('per sim_node report (missed ticks, steal %): '
+            + ' '.join(f'{m:.0f}/{v:.1f}' for v, m, _ in pairs) + '; ' + '; '.join(parts))
 
 
 def _latency_text(lat: dict) -> str:

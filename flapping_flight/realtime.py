@@ -30,7 +30,8 @@ priority, runs then. Measured here (session 17), on an idle guest (95 % idle) wi
 SCHED_FIFO 5 process waking every 2 ms for 10 s, six times: steal 0.7-4.5 % of the two vCPUs'
 time, and the wake-ups more than a 2 ms tick late rose with it, 11 at 0.7 % to 76 at 4.5 % (of
 5,000; p99 lateness 0.85 to 2.29 ms). `CpuTimes` reads the counters, `CpuTimes.since` the shares
-of a window, so a benchmark can say how much of the machine it did not have.
+of a window and `StealMeter` the steal of successive windows, so a benchmark, or sim_node's
+/diagnostics in real time, can say how much of the machine it did not have.
 
 The readings are pure functions of their input (`damon_reclaimers` takes a sysfs root,
 `CpuTimes.parse` the text of ``/proc/stat``), so they are tested on fakes.
@@ -48,6 +49,7 @@ from typing import Iterator
 LOWEST_FIFO = 1     # SCHED_FIFO priorities run 1 (lowest) to 99
 DAMON_ADMIN = Path('/sys/kernel/mm/damon/admin')
 PROC_STAT = Path('/proc/stat')
+STAT_HEAD_BYTES = 512  # the aggregate cpu line, first in /proc/stat, is well within this
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
 
@@ -128,8 +130,10 @@ class CpuTimes:
 
     @classmethod
     def now(cls, path: str | os.PathLike = PROC_STAT) -> CpuTimes:
-        """Read the counters now."""
-        return cls.parse(Path(path).read_text())
+        """Return the counters as they are (from the first whole lines only: 18 us, not 44)."""
+        with open(path, 'rb', buffering=0) as stat:
+            head = stat.read(STAT_HEAD_BYTES).decode('ascii', errors='replace')
+        return cls.parse(head[:head.rfind('\n') + 1])
 
     def since(self, earlier: CpuTimes) -> dict[str, float]:
         """Return the shares (%) of busy, idle and steal time between `earlier` and these."""
@@ -139,6 +143,34 @@ class CpuTimes:
         if total <= 0:
             raise ValueError('/proc/stat: no CPU time passed between the two readings')
         return {f'{key}_pct': 100.0 * value / total for key, value in delta.items()}
+
+
+class StealMeter:
+    """The hypervisor's share (%) of the machine's CPU time between successive `read` calls."""
+
+    def __init__(self, path: str | os.PathLike = PROC_STAT) -> None:
+        self._path = path
+        self._last = self._now()
+
+    def _now(self) -> CpuTimes | None:
+        try:
+            return CpuTimes.now(self._path)
+        except (OSError, ValueError):
+            return None
+
+    def read(self) -> float | None:
+        """Return the steal share since the last call (or the start); None where unknown.
+
+        Unknown: no ``/proc/stat`` as Linux writes it (another system), or no CPU time counted
+        in between (two calls within one clock tick).
+        """
+        earlier, self._last = self._last, self._now()
+        if earlier is None or self._last is None:
+            return None
+        try:
+            return self._last.since(earlier)['steal_pct']
+        except ValueError:
+            return None
 
 
 def _read(path: Path) -> str:

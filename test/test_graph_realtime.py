@@ -4,7 +4,8 @@
 in its one process, params/graph_sim.yaml) on its own domain. The plant runs at the wall
 clock's pace and applies the newest command, so the stack must keep up on this machine: after
 the takeoff the robot must hold the hover point within a wing length for 10 s of sim time,
-which must have taken about 10 s of wall time, without FAILSAFE.
+which must have taken about 10 s of wall time, without FAILSAFE. sim_node's /diagnostics say
+how much of each second the hypervisor took.
 """
 
 import math
@@ -74,8 +75,12 @@ def test_realtime_graph_holds_the_hover_for_ten_seconds() -> None:
     wall = window[-1][0] - window[0][0]
     sim = window[-1][1] - window[0][1]
     assert math.isclose(wall, sim, rel_tol=0.05), (wall, sim)
+    # sim_node reports the hypervisor's share of each second (Linux /proc/stat), a percentage.
+    steals = [float(d['machine_steal_pct']) for d in sim_diag[1:]]
+    assert steals and all(0.0 <= v <= 100.0 for v in steals), steals
     last = sim_diag[-1]
     print(f'\nrealtime hover: max error {max(errors) * 1e3:.1f} mm, rms '
           f'{math.sqrt(np.mean(np.square(errors))) * 1e3:.1f} mm over {sim:.1f} s; sim_node '
           f'ticks {last["ticks"]}, late commands {last["late_commands"]}, lost ticks '
-          f'{last["lost_ticks"]}, slips {last["slips"]}')
+          f'{last["lost_ticks"]}, slips {last["slips"]}, steal each second '
+          f'{min(steals):.2f}-{max(steals):.2f} %')

@@ -7,10 +7,11 @@ share of a window from two /proc/stat readings.
 import os
 from pathlib import Path
 import threading
+import time
 
 from flapping_flight.bringup import rt_refusal
 from flapping_flight.realtime import (CpuTimes, damon_reclaimers, damon_warnings, fifo_thread,
-                                      LOWEST_FIFO, paused_damon)
+                                      LOWEST_FIFO, paused_damon, StealMeter)
 import pytest
 
 
@@ -145,3 +146,20 @@ def test_this_machines_counters_read_and_a_bad_stat_is_refused(tmp_path):
             CpuTimes.now(tmp_path / 'stat')
     with pytest.raises(ValueError, match='no CPU time passed'):
         first.since(first)
+
+
+def test_the_steal_meter_reads_successive_windows_and_none_where_it_cannot(tmp_path):
+    stat = tmp_path / 'stat'
+    stat.write_text(STAT_BEFORE)
+    meter = StealMeter(stat)
+    stat.write_text(STAT_AFTER)
+    assert meter.read() == pytest.approx(100 * 94 / 2102)
+    assert meter.read() is None         # no CPU time counted since
+    stat.unlink()
+    assert meter.read() is None         # no /proc/stat
+    stat.write_text(STAT_AFTER)
+    assert meter.read() is None         # the reading before was missing
+    here = StealMeter()                 # this machine's own /proc/stat, 0.1 s apart
+    time.sleep(0.1)
+    share = here.read()
+    assert share is not None and 0.0 <= share <= 100.0, share

@@ -40,6 +40,7 @@ from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array, ERROR, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters
 from flapping_flight.nodes.runner import run_node
+from flapping_flight.realtime import StealMeter
 import numpy as np
 from rclpy.node import Node
 
@@ -127,6 +128,7 @@ class SimNode(Node):
         self._next_due = 0.0        # time.monotonic() at which the next paced tick is due
         self._diag_wall = time.monotonic()
         self._diag_sim = 0.0
+        self._steal = StealMeter()
         self._next_diag = 0.0
         self._wall = self.create_timer(0.05, self._watchdog)
         self.get_logger().info(
@@ -286,6 +288,9 @@ class SimNode(Node):
         values = dict(self.counters, mode=cfg.mode, real_time_factor=rtf, sim_time=now,
                       clamped_commands=self.plant.clamped_commands,
                       contact=self.state.contact)
+        steal = self._steal.read()
+        if steal is not None:   # the hypervisor's share since the last report (Linux only)
+            values['machine_steal_pct'] = steal
         self._pubs[DIAGNOSTICS.name].publish(diagnostic_array(
             convert.to_stamp(now), 'sim_node', level, message, values))
 
