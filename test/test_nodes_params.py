@@ -11,7 +11,7 @@ import subprocess
 import time
 
 from flapping_flight.nodes.runner import STACK_DUMP_SIGNAL
-from nodes_graph import BIN, Probe, Processes
+from nodes_graph import BIN, Probe, Processes, STACK_DUMP_WAIT
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -49,7 +49,15 @@ def test_an_invalid_parameter_file_exits_2_naming_the_file_and_key(tmp_path: Pat
         for case, (node, *_rest) in BAD_FILES.items()}
     try:
         for case, proc in started.items():
-            out, _ = proc.communicate(timeout=START)
+            try:
+                out, _ = proc.communicate(timeout=START)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(STACK_DUMP_SIGNAL)
+                time.sleep(STACK_DUMP_WAIT)
+                proc.kill()
+                out, _ = proc.communicate(timeout=10)
+                pytest.fail(f'{case}: still running after {START:g} s; its output and stacks:\n'
+                            f'{out}')
             _, _, key, says = BAD_FILES[case]
             assert proc.returncode == 2, (case, out)
             assert str(files[case]) in out and key in out and says in out, (case, out)
