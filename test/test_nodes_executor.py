@@ -283,3 +283,28 @@ def test_a_signalled_stop_waits_for_the_context_shutdown_of_another_thread() -> 
         assert 0.1 <= time.monotonic() - t0 < WAIT and not rclpy.ok()
     finally:
         rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+def test_a_node_whose_constructor_rejects_its_parameters_is_destroyed_before_the_exit(
+        capsys) -> None:
+    # The node a constructor had built before it raised must not be left to the interpreter's
+    # exit: run_nodes destroys it (its publishers and services gone) and exits 2.
+    from rclpy.node import Node
+    from std_msgs.msg import Int32
+
+    from flapping_flight.nodes.params import ParameterFileError
+    from flapping_flight.nodes.runner import run_nodes
+    built = []
+
+    class Rejecting(Node):
+        def __init__(self) -> None:
+            super().__init__('rejecting_node')
+            built.append(self)
+            self.pub = self.create_publisher(Int32, 'rejecting_numbers', 10)
+            raise ParameterFileError('rejecting_node: params.yaml: key x.y: expected > 0')
+
+    assert run_nodes([Rejecting], args=[]) == 2
+    assert 'rejecting_node: params.yaml: key x.y' in capsys.readouterr().err
+    node, = built
+    assert list(node.publishers) == [] and list(node.services) == []

@@ -113,13 +113,13 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
     from rclpy.executors import ExternalShutdownException
 
     signal_stops = (KeyboardInterrupt, ExternalShutdownException, RuntimeError)
-    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
+    _register_stack_dump()
     rclpy.init(args=sys.argv if args is None else args)
     nodes: list[Any] = []
     code = 0
     try:
         for factory in factories:
-            nodes.append(factory())
+            nodes.append(_build(factory))
         share_clock(nodes)
         freeze_startup_objects()
         executor = make_executor()
@@ -156,6 +156,45 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _register_stack_dump() -> None:
+    """Dump every thread's stack to stderr on `STACK_DUMP_SIGNAL` (not where stderr is no file)."""
+    try:
+        faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
+    except (AttributeError, OSError, ValueError):    # io.UnsupportedOperation is both
+        pass
+
+
+def _build(factory: Callable[[], Any]) -> Any:
+    """Build one node; if its constructor raises, destroy what it had made of the node first.
+
+    A constructor that rejects a parameter file has already created an rclpy node (its
+    parameter services and publishers); left to the garbage collector, that would be torn
+    down during the interpreter's exit, after the context's shutdown and in no set order.
+    """
+    try:
+        return factory()
+    except BaseException as exc:
+        for node in _nodes_of(exc):
+            try:
+                node.destroy_node()
+            except Exception:   # noqa: BLE001 - a node whose own __init__ failed early
+                pass
+        raise
+
+
+def _nodes_of(exc: BaseException) -> list[Any]:
+    """Return the rclpy nodes that are ``self`` of a frame `exc` passed through, innermost last."""
+    from rclpy.node import Node
+    found: list[Any] = []
+    tb = exc.__traceback__
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get('self')
+        if isinstance(obj, Node) and not any(obj is seen for seen in found):
+            found.append(obj)
+        tb = tb.tb_next
+    return found
 
 
 def _await_signal_shutdown(timeout: float = SIGNAL_SHUTDOWN_WAIT) -> bool:
