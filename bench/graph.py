@@ -411,10 +411,10 @@ class Observer:
                 continue
             imu = self.imu[stamps[i]]
             pairs.append([(times[0] - imu[0]) * 1e-9, times[1] - imu[1],
-                          (times[2] - imu[2]) * 1e-9])
-        v = np.array(pairs).reshape(-1, 3)
-        return {'dds': v[:, 0], 'callback': v[:, 1], 'source': v[:, 2], 'missed': missed,
-                'mode': self.mode()}
+                          (times[2] - imu[2]) * 1e-9, stamp * 1e-9])
+        v = np.array(pairs).reshape(-1, 4)
+        return {'dds': v[:, 0], 'callback': v[:, 1], 'source': v[:, 2], 'stamp': v[:, 3],
+                'missed': missed, 'mode': self.mode()}
 
 
 def start_graph(mode: str, domain: str, logdir: Path):
@@ -514,12 +514,12 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         obs.stop_latency()
         shares = CpuTimes.now().since(before)
         _say(f'realtime: over both windows {_shares_text(shares)}')
-        _say('realtime: ' + _steal_text(obs.sim[obs.sim.index(first):]))
         out['realtime_steal_pct'] = shares['steal_pct']
         out['realtime_idle_pct'] = shares['idle_pct']
         lat = obs.latencies(period)
         if lat['dds'].size == 0:
             raise BenchError('realtime: no command matched with an IMU sample')
+        _say('realtime: ' + _steal_text(obs.sim[obs.sim.index(first):], lat))
         _say('realtime latency: ' + _latency_text(lat))
         out['imu_to_cmd_p50_ms'] = float(np.median(lat['source']) * 1e3)
         out['imu_to_cmd_p99_ms'] = float(np.percentile(lat['source'], 99) * 1e3)
@@ -530,25 +530,34 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
     return out
 
 
-def _steal_text(entries) -> str:
-    """Say how sim_node's missed ticks fell on its 1 Hz reports of the hypervisor's steal."""
+def _steal_text(entries, lat: dict) -> str:
+    """Say how the missed ticks and the latencies fell on sim_node's 1 Hz reports of steal.
+
+    A report covers the sim time since the one before (in real time, as much wall time); the
+    commands of the latency window are assigned to the report whose span holds their stamp.
+    """
     pairs = []
+    stamps, source = lat['stamp'], lat['source']
     for a, b in zip(entries, entries[1:]):
         steal = b[2].get('machine_steal_pct')
         if steal is None:
             return 'no machine_steal_pct in sim_node /diagnostics (no Linux /proc/stat)'
         missed = sum(_counter(b, k) - _counter(a, k) for k in ('late_commands', 'lost_ticks'))
         ticks = _counter(b, 'ticks') - _counter(a, 'ticks')
-        pairs.append((float(steal), missed, ticks))
+        inside = source[(stamps > a[1]) & (stamps <= b[1])]
+        pairs.append((float(steal), missed, ticks, inside))
     parts = []
     for what, keep in ((f'steal < {LOW_STEAL_PCT:g} %', lambda v: v < LOW_STEAL_PCT),
                        (f'steal >= {LOW_STEAL_PCT:g} %', lambda v: v >= LOW_STEAL_PCT)):
-        chosen = [(m, t) for v, m, t in pairs if keep(v)]
-        missed, ticks = sum(m for m, _ in chosen), sum(t for _, t in chosen)
+        chosen = [p for p in pairs if keep(p[0])]
+        missed, ticks = sum(p[1] for p in chosen), sum(p[2] for p in chosen)
+        latency = np.concatenate([p[3] for p in chosen] or [np.empty(0)])
+        p99 = (f'{np.percentile(latency, 99) * 1e3:.3f} ms over {latency.size} commands'
+               if latency.size else 'no commands')
         parts.append(f'{len(chosen)} reports with {what}: {missed:.0f} of {ticks:.0f} ticks missed'
-                     f' ({100.0 * missed / max(ticks, 1.0):.3f} %)')
+                     f' ({100.0 * missed / max(ticks, 1.0):.3f} %), imu_to_cmd p99 {p99}')
     return ('per sim_node report (missed ticks, steal %): '
-            + ' '.join(f'{m:.0f}/{v:.1f}' for v, m, _ in pairs) + '; ' + '; '.join(parts))
+            + ' '.join(f'{p[1]:.0f}/{p[0]:.1f}' for p in pairs) + '; ' + '; '.join(parts))
 
 
 def _latency_text(lat: dict) -> str:
