@@ -179,7 +179,7 @@ def _build(factory: Callable[[], Any]) -> Any:
         for node in _nodes_of(exc):
             try:
                 node.destroy_node()
-            except Exception:   # noqa: BLE001 - a node whose own __init__ failed early
+            except Exception:   # a node whose own __init__ failed early: nothing to destroy
                 pass
         raise
 
