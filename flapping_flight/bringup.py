@@ -48,7 +48,7 @@ from flapping_flight.config import (build, ConfigError, flatten, load_params, pa
                                     resolve, spec)
 from flapping_flight.nodes.container import EXECUTABLE as CONTAINER, NODE_CLASSES
 from flapping_flight.realtime import (DAMON_ADMIN, damon_reclaimers, damon_warnings,
-                                      LOWEST_FIFO, lowest_fifo)
+                                      LOWEST_FIFO, lowest_fifo, PROC_STAT, steal_warnings)
 import yaml
 
 PACKAGE = 'flapping_flight'
@@ -866,15 +866,17 @@ def rt_refusal(priority: int = 1) -> str | None:
 
 
 def realtime_warnings(launches: Iterable[Launch],
-                      damon_root: str | os.PathLike = DAMON_ADMIN) -> list[str]:
+                      damon_root: str | os.PathLike = DAMON_ADMIN,
+                      stat: str | os.PathLike = PROC_STAT) -> list[str]:
     """Return what on this machine outranks a graph's real-time processes (none: empty).
 
-    Only for a graph with an ``rt_priority``: a running DAMON kdamond that reclaims pages
-    (`flapping_flight.realtime`), whose stalls no SCHED_FIFO priority avoids.
+    Only for a graph with an ``rt_priority``: a running DAMON kdamond that reclaims pages, and
+    a hypervisor that steals the machine's CPUs (`flapping_flight.realtime`): no SCHED_FIFO
+    priority avoids either's stalls.
     """
     if not any(launch.rt_priority for launch in launches):
         return []
-    return damon_warnings(damon_reclaimers(damon_root))
+    return damon_warnings(damon_reclaimers(damon_root)) + steal_warnings(stat)
 
 
 def launch_prefix(launch: Launch, rt_granted: bool) -> str:

@@ -31,7 +31,9 @@ SCHED_FIFO 5 process waking every 2 ms for 10 s, six times: steal 0.7-4.5 % of t
 time, and the wake-ups more than a 2 ms tick late rose with it, 11 at 0.7 % to 76 at 4.5 % (of
 5,000; p99 lateness 0.85 to 2.29 ms). `CpuTimes` reads the counters, `CpuTimes.since` the shares
 of a window and `StealMeter` the steal of successive windows, so a benchmark, or sim_node's
-/diagnostics in real time, can say how much of the machine it did not have.
+/diagnostics in real time, can say how much of the machine it did not have; a real-time graph
+started on a machine that has lost `STEAL_WARN_PCT` of its time since boot is warned
+(`steal_warnings`).
 
 The readings are pure functions of their input (`damon_reclaimers` takes a sysfs root,
 `CpuTimes.parse` the text of ``/proc/stat``), so they are tested on fakes.
@@ -50,6 +52,7 @@ LOWEST_FIFO = 1     # SCHED_FIFO priorities run 1 (lowest) to 99
 DAMON_ADMIN = Path('/sys/kernel/mm/damon/admin')
 PROC_STAT = Path('/proc/stat')
 STAT_HEAD_BYTES = 512  # the aggregate cpu line, first in /proc/stat, is well within this
+STEAL_WARN_PCT = 0.5   # % of the CPU time stolen since boot that warns a real-time graph
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
 
@@ -171,6 +174,22 @@ class StealMeter:
             return self._last.since(earlier)['steal_pct']
         except ValueError:
             return None
+
+
+def steal_warnings(stat: str | os.PathLike = PROC_STAT) -> list[str]:
+    """Return a warning when the hypervisor has taken `STEAL_WARN_PCT` or more since boot.
+
+    None where ``/proc/stat`` cannot be read as Linux writes it, or where it has not.
+    """
+    try:
+        share = CpuTimes.now(stat).since(CpuTimes(0, 0, 0))['steal_pct']
+    except (OSError, ValueError):
+        return []
+    if share < STEAL_WARN_PCT:
+        return []
+    return [f'this is a virtual machine whose hypervisor has taken {share:.2f} % of its CPU time '
+            f'since boot (steal in {stat}): while it does, no priority keeps a real-time tick '
+            f"(sim_node's /diagnostics report machine_steal_pct each second)"]
 
 
 def _read(path: Path) -> str:

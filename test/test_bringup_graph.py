@@ -106,14 +106,31 @@ def test_a_real_time_graph_is_warned_of_damon_reclaim_and_a_lockstep_one_is_not(
     (kdamond / 'state').write_text('on\n')
     (kdamond / 'contexts' / '0' / 'operations').write_text('paddr\n')
     (kdamond / 'contexts' / '0' / 'schemes' / '0' / 'action').write_text('pageout\n')
+    stat = tmp_path / 'stat'            # a machine without steal: only DAMON is warned of
+    stat.write_text('cpu  90390 780 11763 161923 203 0 212 0 0 0\n')
     hw = bringup.processes(plan(load_graph('hardware')))
     lockstep = bringup.processes(plan(load_graph('sim')))
-    warning, = bringup.realtime_warnings(hw, tmp_path)
+    warning, = bringup.realtime_warnings(hw, tmp_path, stat)
     assert f'echo off > {kdamond}/state' in warning
-    assert bringup.realtime_warnings(lockstep, tmp_path) == []
-    assert bringup.realtime_warnings(hw, tmp_path / 'no_damon') == []
+    assert bringup.realtime_warnings(lockstep, tmp_path, stat) == []
+    assert bringup.realtime_warnings(hw, tmp_path / 'no_damon', stat) == []
     (kdamond / 'state').write_text('off\n')
-    assert bringup.realtime_warnings(hw, tmp_path) == []
+    assert bringup.realtime_warnings(hw, tmp_path, stat) == []
+
+
+def test_a_real_time_graph_is_warned_of_a_hypervisor_that_steals_the_cpus(tmp_path: Path) -> None:
+    hw = bringup.processes(plan(load_graph('hardware')))
+    lockstep = bringup.processes(plan(load_graph('sim')))
+    stat = tmp_path / 'stat'
+    # 2707 of 267,778 ticks since boot stolen: 1.01 %, over the 0.5 % that warns.
+    stat.write_text('cpu  90390 780 11763 161923 203 0 212 2707 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n')
+    warning, = bringup.realtime_warnings(hw, tmp_path / 'no_damon', stat)
+    assert 'hypervisor has taken 1.01 % of its CPU time since boot' in warning
+    assert str(stat) in warning and 'machine_steal_pct' in warning
+    assert bringup.realtime_warnings(lockstep, tmp_path / 'no_damon', stat) == []
+    stat.write_text('cpu  90390 780 11763 161923 203 0 212 1300 0 0\n')   # 0.49 %
+    assert bringup.realtime_warnings(hw, tmp_path / 'no_damon', stat) == []
+    assert bringup.realtime_warnings(hw, tmp_path / 'no_damon', tmp_path / 'no_stat') == []
 
 
 def test_options_set_the_parameters_the_graph_maps_them_to(tmp_path: Path) -> None:
