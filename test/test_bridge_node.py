@@ -303,7 +303,10 @@ def test_imu_flows_on_the_node_clock_and_arming_drives_the_motors(rig):
             break
     assert ok, message
     g.fly()
-    assert g.fresh_health()['robot_state'] == 'ARMED'
+    health = g.fresh_health()
+    assert health['robot_state'] == 'ARMED'
+    # The host's own share of the trouble: the hypervisor's steal since the last report.
+    assert 0.0 <= float(health['machine_steal_pct']) <= 100.0, health
 
 
 def test_fuzz_and_corrupt_frames_are_counted_and_never_delivered(rig):

@@ -62,6 +62,7 @@ from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import diagnostic_array
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
+from flapping_flight.realtime import StealMeter
 from pymavlink.dialects.v20 import common as mavlink
 from rclpy.node import Node
 from sim_node.link.bridge import BridgeLinkConfig, LinkBridge, LinkState, Received
@@ -122,6 +123,7 @@ class HardwareBridgeNode(Node):
         self.create_service(ARM.srv_type, ARM.name, lambda req, res: self._arm(True, res))
         self.create_service(DISARM.srv_type, DISARM.name,
                             lambda req, res: self._arm(False, res))
+        self._steal = StealMeter()
         self._diag_timer = self.create_timer(cfg.diagnostics_period, self._diagnostics)
         self._stop = threading.Event()
         self._closed = False
@@ -255,6 +257,9 @@ class HardwareBridgeNode(Node):
             values.update(tx_dropped=st.tx_dropped, tx_errors=st.tx_errors,
                           rx_errors=st.rx_errors, bytes_received=st.bytes_received,
                           bytes_sent=st.bytes_sent)
+        steal = self._steal.read()
+        if steal is not None:   # the hypervisor's share since the last report (Linux only)
+            values['machine_steal_pct'] = steal
         self._diag_pub.publish(diagnostic_array(
             convert.to_stamp(self._now_ns() * 1e-9), BRIDGE_NODE, level, message, values,
             hardware_id=self.transport.description))
