@@ -73,7 +73,11 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    scheduling: in real time the graph runs at SCHED_FIFO and this process does not), and on
    stderr the same from time.monotonic() in the callbacks. Over both windows together,
    ``realtime_steal_pct`` and ``realtime_idle_pct``: the shares of the machine's CPU time
-   stolen by the hypervisor and left idle, as in 1b.
+   stolen by the hypervisor and left idle, as in 1b. The same windows split by sim_node's
+   per-second ``machine_steal_pct``: over the reports in which the hypervisor took nothing
+   (``realtime_unstolen_reports`` of them), ``realtime_missed_ticks_pct_unstolen`` and
+   ``imu_to_cmd_p99_ms_unstolen`` (nan under ``UNSTOLEN_MIN_COMMANDS`` commands): the graph's
+   own figures, apart from the host's.
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
 stderr; the launcher's logs to a temporary folder named there. Every wait is bounded; every
@@ -117,7 +121,7 @@ STALL_S = 15.0            # s wall without a sim_node /diagnostics message
 FLOOR_S = 10.0            # s wall of the machine-floor probe's periodic wake-ups
 STOP_S = 12.0             # s wall after SIGINT before SIGKILL (the launcher's own 5 + 3 s)
 SERVICE_S = 10.0          # s wall for one service answer
-LOW_STEAL_PCT = 1.0       # % steal: sim_node's reports split at this for the stderr summary
+UNSTOLEN_MIN_COMMANDS = 500  # commands in unstolen reports for their p99 (else nan)
 
 
 class BenchError(RuntimeError):
@@ -519,7 +523,9 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         lat = obs.latencies(period)
         if lat['dds'].size == 0:
             raise BenchError('realtime: no command matched with an IMU sample')
-        _say('realtime: ' + _steal_text(obs.sim[obs.sim.index(first):], lat))
+        text, unstolen = _steal_split(obs.sim[obs.sim.index(first):], lat)
+        _say('realtime: ' + text)
+        out.update(unstolen)
         _say('realtime latency: ' + _latency_text(lat))
         out['imu_to_cmd_p50_ms'] = float(np.median(lat['source']) * 1e3)
         out['imu_to_cmd_p99_ms'] = float(np.percentile(lat['source'], 99) * 1e3)
@@ -530,34 +536,43 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
     return out
 
 
-def _steal_text(entries, lat: dict) -> str:
-    """Say how the missed ticks and the latencies fell on sim_node's 1 Hz reports of steal.
+def _steal_split(entries, lat: dict) -> tuple[str, dict[str, float]]:
+    """Split the real-time figures by sim_node's 1 Hz reports of the hypervisor's steal.
 
     A report covers the sim time since the one before (in real time, as much wall time); the
     commands of the latency window are assigned to the report whose span holds their stamp.
+    Returns the text for stderr and the figures over the *unstolen* reports, those in which
+    the hypervisor took not one clock tick (``/proc/stat`` counts 10 ms ticks: on two CPUs one
+    tick of a second is 0.5 %): the graph as it runs when the machine is its own.
     """
     pairs = []
     stamps, source = lat['stamp'], lat['source']
     for a, b in zip(entries, entries[1:]):
         steal = b[2].get('machine_steal_pct')
         if steal is None:
-            return 'no machine_steal_pct in sim_node /diagnostics (no Linux /proc/stat)'
+            return 'no machine_steal_pct in sim_node /diagnostics (no Linux /proc/stat)', {}
         missed = sum(_counter(b, k) - _counter(a, k) for k in ('late_commands', 'lost_ticks'))
         ticks = _counter(b, 'ticks') - _counter(a, 'ticks')
         inside = source[(stamps > a[1]) & (stamps <= b[1])]
         pairs.append((float(steal), missed, ticks, inside))
-    parts = []
-    for what, keep in ((f'steal < {LOW_STEAL_PCT:g} %', lambda v: v < LOW_STEAL_PCT),
-                       (f'steal >= {LOW_STEAL_PCT:g} %', lambda v: v >= LOW_STEAL_PCT)):
+    parts, figures = [], {}
+    for what, keep in (('no steal', lambda v: v == 0.0), ('some steal', lambda v: v > 0.0)):
         chosen = [p for p in pairs if keep(p[0])]
         missed, ticks = sum(p[1] for p in chosen), sum(p[2] for p in chosen)
         latency = np.concatenate([p[3] for p in chosen] or [np.empty(0)])
-        p99 = (f'{np.percentile(latency, 99) * 1e3:.3f} ms over {latency.size} commands'
-               if latency.size else 'no commands')
+        p99 = (float(np.percentile(latency, 99) * 1e3) if latency.size >= UNSTOLEN_MIN_COMMANDS
+               else math.nan)
+        missed_pct = 100.0 * missed / ticks if ticks else math.nan
         parts.append(f'{len(chosen)} reports with {what}: {missed:.0f} of {ticks:.0f} ticks missed'
-                     f' ({100.0 * missed / max(ticks, 1.0):.3f} %), imu_to_cmd p99 {p99}')
-    return ('per sim_node report (missed ticks, steal %): '
+                     f' ({missed_pct:.3f} %), imu_to_cmd p99 {p99:.3f} ms over {latency.size} '
+                     f'commands')
+        if what == 'no steal':
+            figures = {'realtime_unstolen_reports': float(len(chosen)),
+                       'realtime_missed_ticks_pct_unstolen': missed_pct,
+                       'imu_to_cmd_p99_ms_unstolen': p99}
+    text = ('per sim_node report (missed ticks/steal %): '
             + ' '.join(f'{p[1]:.0f}/{p[0]:.1f}' for p in pairs) + '; ' + '; '.join(parts))
+    return text, figures
 
 
 def _latency_text(lat: dict) -> str:
@@ -636,7 +651,9 @@ def main() -> None:
              'imu_to_cmd_lockstep_p50_ms', 'imu_to_cmd_lockstep_p99_ms',
              'machine_wakeup_late_p99_ms', 'machine_lost_ticks_pct', 'machine_floor_steal_pct',
              'realtime_missed_ticks_pct', 'imu_to_cmd_p50_ms', 'imu_to_cmd_p99_ms',
-             'imu_to_cmd_rx_p99_ms', 'realtime_steal_pct', 'realtime_idle_pct')
+             'imu_to_cmd_rx_p99_ms', 'realtime_steal_pct', 'realtime_idle_pct',
+             'realtime_unstolen_reports', 'realtime_missed_ticks_pct_unstolen',
+             'imu_to_cmd_p99_ms_unstolen')
     for name in names:
         _figure(name, figures.get(name, math.nan))
     _say(f'done in {time.monotonic() - wall0:.0f} s wall')
