@@ -100,7 +100,7 @@ import sys
 import tempfile
 import time
 
-from flapping_flight.realtime import CpuTimes
+from flapping_flight.realtime import CpuTimes, STEAL_KEY
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -548,9 +548,9 @@ def _steal_split(entries, lat: dict) -> tuple[str, dict[str, float]]:
     pairs = []
     stamps, source = lat['stamp'], lat['source']
     for a, b in zip(entries, entries[1:]):
-        steal = b[2].get('machine_steal_pct')
+        steal = b[2].get(STEAL_KEY)
         if steal is None:
-            return 'no machine_steal_pct in sim_node /diagnostics (no Linux /proc/stat)', {}
+            return f'no {STEAL_KEY} in sim_node /diagnostics (no Linux /proc/stat)', {}
         missed = sum(_counter(b, k) - _counter(a, k) for k in ('late_commands', 'lost_ticks'))
         ticks = _counter(b, 'ticks') - _counter(a, 'ticks')
         inside = source[(stamps > a[1]) & (stamps <= b[1])]

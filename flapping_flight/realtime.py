@@ -52,6 +52,7 @@ LOWEST_FIFO = 1     # SCHED_FIFO priorities run 1 (lowest) to 99
 DAMON_ADMIN = Path('/sys/kernel/mm/damon/admin')
 PROC_STAT = Path('/proc/stat')
 STAT_HEAD_BYTES = 512  # the aggregate cpu line, first in /proc/stat, is well within this
+STEAL_KEY = 'machine_steal_pct'  # the /diagnostics value of a `StealMeter.report`
 STEAL_WARN_PCT = 0.5   # % of the CPU time stolen since boot that warns a real-time graph
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
@@ -175,6 +176,12 @@ class StealMeter:
         except ValueError:
             return None
 
+    def report(self, values: dict) -> None:
+        """Add `read` to a node's /diagnostics `values` as `STEAL_KEY` (nothing where unknown)."""
+        steal = self.read()
+        if steal is not None:
+            values[STEAL_KEY] = steal
+
 
 def steal_warnings(stat: str | os.PathLike = PROC_STAT) -> list[str]:
     """Return a warning when the hypervisor has taken `STEAL_WARN_PCT` or more since boot.
@@ -189,7 +196,7 @@ def steal_warnings(stat: str | os.PathLike = PROC_STAT) -> list[str]:
         return []
     return [f'this is a virtual machine whose hypervisor has taken {share:.2f} % of its CPU time '
             f'since boot (steal in {stat}): while it does, no priority keeps a real-time tick '
-            f"(sim_node's /diagnostics report machine_steal_pct each second)"]
+            f"(sim_node's /diagnostics report {STEAL_KEY} each second)"]
 
 
 def _read(path: Path) -> str:

@@ -11,7 +11,7 @@ import time
 
 from flapping_flight.bringup import rt_refusal
 from flapping_flight.realtime import (CpuTimes, damon_reclaimers, damon_warnings, fifo_thread,
-                                      LOWEST_FIFO, paused_damon, StealMeter)
+                                      LOWEST_FIFO, paused_damon, STEAL_KEY, StealMeter)
 import pytest
 
 
@@ -163,3 +163,10 @@ def test_the_steal_meter_reads_successive_windows_and_none_where_it_cannot(tmp_p
     time.sleep(0.1)
     share = here.read()
     assert share is not None and 0.0 <= share <= 100.0, share
+    # As a node's /diagnostics value: there when known, left out when not.
+    stat.write_text(STAT_BEFORE)
+    meter, values, unknown = StealMeter(stat), {'ticks': 1}, {}
+    stat.write_text(STAT_AFTER)
+    meter.report(values)
+    meter.report(unknown)
+    assert values == {'ticks': 1, STEAL_KEY: pytest.approx(100 * 94 / 2102)} and unknown == {}

@@ -257,9 +257,7 @@ class HardwareBridgeNode(Node):
             values.update(tx_dropped=st.tx_dropped, tx_errors=st.tx_errors,
                           rx_errors=st.rx_errors, bytes_received=st.bytes_received,
                           bytes_sent=st.bytes_sent)
-        steal = self._steal.read()
-        if steal is not None:   # the hypervisor's share since the last report (Linux only)
-            values['machine_steal_pct'] = steal
+        self._steal.report(values)     # the hypervisor's share since the last report
         self._diag_pub.publish(diagnostic_array(
             convert.to_stamp(self._now_ns() * 1e-9), BRIDGE_NODE, level, message, values,
             hardware_id=self.transport.description))

@@ -288,9 +288,7 @@ class SimNode(Node):
         values = dict(self.counters, mode=cfg.mode, real_time_factor=rtf, sim_time=now,
                       clamped_commands=self.plant.clamped_commands,
                       contact=self.state.contact)
-        steal = self._steal.read()
-        if steal is not None:   # the hypervisor's share since the last report (Linux only)
-            values['machine_steal_pct'] = steal
+        self._steal.report(values)     # the hypervisor's share since the last report
         self._pubs[DIAGNOSTICS.name].publish(diagnostic_array(
             convert.to_stamp(now), 'sim_node', level, message, values))
 
