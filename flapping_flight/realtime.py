@@ -35,6 +35,14 @@ of a window and `StealMeter` the steal of successive windows, so a benchmark, or
 started on a machine that has lost `STEAL_WARN_PCT` of its time since boot is warned
 (`steal_warnings`).
 
+**Timer slack.** Linux lets the timed waits of a normal task expire up to its *timer slack*
+late (50 us by default) so that it can merge wake-ups; SCHED_FIFO tasks have none. Measured
+here (session 18): an rcl wait with a zero timeout and nothing ready took 83 us of wall time at
+normal priority (26 us CPU), 2.5 us with a 1 ns slack or at SCHED_FIFO; ``time.sleep(0)`` 108
+us. The node processes take a 1 ns slack (`tight_timer_slack`, in `flapping_flight.nodes.runner`
+before rclpy starts its threads), so that their short waits (the TickExecutor's quiet windows,
+sim_node's pacing) last what they ask at normal priority too.
+
 The readings are pure functions of their input (`damon_reclaimers` takes a sysfs root,
 `CpuTimes.parse` the text of ``/proc/stat``), so they are tested on fakes.
 """
@@ -54,6 +62,9 @@ PROC_STAT = Path('/proc/stat')
 STAT_HEAD_BYTES = 512  # the aggregate cpu line, first in /proc/stat, is well within this
 STEAL_KEY = 'machine_steal_pct'  # the /diagnostics value of a `StealMeter.report`
 STEAL_WARN_PCT = 0.5   # % of the CPU time stolen since boot that warns a real-time graph
+PR_SET_TIMERSLACK = 29  # prctl(2) options (linux/prctl.h)
+PR_GET_TIMERSLACK = 30
+TIMER_SLACK_NS = 1      # `tight_timer_slack`: 0 would mean "the default" to prctl
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
 
@@ -72,6 +83,21 @@ def lowest_fifo(reset_on_fork: bool = True) -> bool:
     except (OSError, ValueError):
         return False
     return True
+
+
+def tight_timer_slack() -> bool:
+    """Set the calling thread's timer slack to `TIMER_SLACK_NS`; return False where refused.
+
+    Threads created after inherit it (rclpy's and the DDS threads, when called before them).
+    """
+    if not sys.platform.startswith('linux'):
+        return False
+    import ctypes
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_TIMERSLACK, TIMER_SLACK_NS, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 @contextmanager

@@ -175,6 +175,43 @@ def test_an_idle_executor_sleeps(node) -> None:
     assert time.process_time() - cpu < 0.2  # no busy loop on the executor's own guard
 
 
+@pytest.mark.ros
+def test_work_for_idle_moments_waits_for_what_has_come_and_runs_one_job_at_a_time(node) -> None:
+    # The stack's 1 Hz diagnostics must not run in front of a tick's samples: a job handed to
+    # `later` runs only when nothing is ready, one per idle moment, in order.
+    from std_msgs.msg import Int32
+    n, executor = node
+    log = []
+    n.create_subscription(Int32, 'idle_numbers', lambda m: log.append(m.data), 50)
+    pub = n.create_publisher(Int32, 'idle_numbers', 50)
+    _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+    for i in range(5):
+        pub.publish(Int32(data=i))
+    for j in range(3):
+        executor.later(log.append, f'job {j}')
+    time.sleep(0.3)     # all five in the reader's queue before the first look
+    for _ in range(7):
+        executor.spin_once(timeout_sec=0.05)
+    assert log == [0, 1, 2, 3, 4, 'job 0', 'job 1']
+    executor.spin_once(timeout_sec=0.05)
+    assert log[-1] == 'job 2'
+
+
+@pytest.mark.ros
+def test_work_for_idle_moments_runs_anyway_when_the_executor_is_never_idle(node) -> None:
+    from flapping_flight.nodes.executor import IDLE_MAX_WAIT
+    n, executor = node
+    ticks, done = [], []
+    # A timer that is always due again by the time its callback returns: never an idle moment.
+    n.create_timer(0.0005, lambda: (ticks.append(1), time.sleep(0.001)))
+    _spin_until(executor, lambda: len(ticks) >= 2)
+    start = time.monotonic()
+    executor.later(lambda: done.append(time.monotonic()))
+    _spin_until(executor, lambda: done)
+    assert IDLE_MAX_WAIT * 0.8 <= done[0] - start <= IDLE_MAX_WAIT + 0.5
+    assert len(ticks) > 0.5 * IDLE_MAX_WAIT / 0.0015
+
+
 def test_container_node_list_is_checked() -> None:
     assert parse_nodes(['controller_node', 'fast=marg_fusion_node']) == [
         ('controller_node', 'controller_node'), ('fast', 'marg_fusion_node')]

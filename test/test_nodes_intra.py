@@ -119,29 +119,6 @@ def test_local_messages_arrive_in_the_wake_up_that_published_them_once_each(grap
         assert got == sent and objects == sent and [v for v, _ in with_info] == sent
     timer.cancel()
     assert len(sent) >= 40
-    # Work handed to run_later runs in the same wake-up, after what the callback published
-    # has been delivered.
-    seen_by_later = []
-
-    def publish_then_later() -> None:
-        consumer.run_later(lambda: seen_by_later.append(got[-1]))
-        pub.publish(_bytes(999))
-        sent.append(999)
-        assert got[-1] != 999  # not delivered inside the publisher's callback
-        once.cancel()
-    once = producer.create_timer(0.01, publish_then_later)
-    _spin_until(proc.executor, lambda: seen_by_later)
-    assert seen_by_later == [999]
-    # One job per drain: work handed over together (the stack's 1 Hz diagnostics fall due on
-    # one tick) is spread over the following drains, in order, never run in one.
-    jobs = []
-    for k in range(3):
-        consumer.run_later(jobs.append, k)
-    intra.drain()
-    assert jobs == [0]
-    intra.drain()
-    intra.drain()
-    assert jobs == [0, 1, 2]
     assert all(stamp > 0 for _, stamp in with_info)
     # DDS still carries every message to another process.
     end = time.monotonic() + WAIT

@@ -11,6 +11,7 @@ import subprocess
 import time
 
 from flapping_flight.nodes.runner import STACK_DUMP_SIGNAL
+from flapping_flight.realtime import TIMER_SLACK_NS
 from nodes_graph import BIN, Probe, Processes, STACK_DUMP_WAIT
 import pytest
 
@@ -112,6 +113,8 @@ def test_a_node_dumps_its_stacks_on_the_dump_signal_and_runs_on(
         assert 'most recent call first' in log, log
         time.sleep(0.5)
         assert proc.poll() is None, log
+        # The runner's timer slack (realtime.tight_timer_slack; 50 us by default).
+        assert int(Path(f'/proc/{proc.pid}/timerslack_ns').read_text()) == TIMER_SLACK_NS
     finally:
         codes = procs.close()
     assert codes == {'marg_fusion_node': 0}, (codes, procs.log('marg_fusion_node')[-3000:])

@@ -21,13 +21,14 @@ def diagnostic_array(stamp: Any, name: str, level: int, message: str,
 
 
 def after_tick(node: Any, work: Callable[..., Any], *args: Any) -> None:
-    """Run ``work(*args)`` once the tick in progress is out: at once, or later in a container.
+    """Run ``work(*args)`` once the tick in progress is out: at the executor's next idle moment.
 
-    A node in a ``node_container`` with in-process delivery has ``run_later``
-    (`flapping_flight.nodes.intra.IntraProcess.later`): the work then runs after the tick's
-    chain has published its command. For what the command does not wait for: the 1 Hz
-    diagnostics of the four stack nodes fall on the same tick and cost about 1 ms together
-    (measured), which made about one real-time command a second late.
+    A node run by `flapping_flight.nodes.runner` on the TickExecutor has ``run_later``
+    (`flapping_flight.nodes.executor.TickExecutor.later`): the work then runs when no message
+    is waiting, after the tick's chain has published its command; without it, at once. For
+    what the command does not wait for: the 1 Hz diagnostics of the four stack nodes fall on
+    the same tick and cost 0.15-0.4 ms each (measured), which made about one real-time command
+    a second late, and run one per drain they still came in front of the next tick's samples.
     """
     later = getattr(node, 'run_later', None)
     if later is None:

@@ -21,19 +21,24 @@ enough for the robot's 50 ms command watchdog). QoS-event waitables (incompatibl
 warnings) are not waited on; they are served by that machinery on every hand-over and at least
 every ``WAITABLE_PERIOD`` seconds (5 s: a warning a few seconds late costs nothing, while the
 hand-overs at 4 per second, 0.1-1.1 ms each in the flight-stack container, were measured among
-the late commands in real time). A node with a coroutine callback makes the executor run
-everything the base's way. Single-threaded like its base: one callback at a time, in the
-spinning thread. In a container, ``intra`` (`flapping_flight.nodes.intra`) delivers what a
-callback published to the other nodes of the process right after that callback, and leaves
-the subscriptions it serves out of the wait set while they have no publisher elsewhere.
+the late commands in real time). Work nothing waits for runs at idle moments (`later`): when
+some is due the executor first waits a short quiet window, serving what comes in it, and runs
+one piece once nothing has: the nodes' 1 Hz diagnostics, that periodic hand-over and the
+in-process routes' look at the graph, which used to run in front of a tick's samples. A node
+with a coroutine callback makes the executor run everything the base's way. Single-threaded
+like its base: one callback at a time, in the spinning thread. In a container, ``intra``
+(`flapping_flight.nodes.intra`) delivers what a callback published to the other nodes of the
+process right after that callback, and leaves the subscriptions it serves out of the wait set
+while they have no publisher elsewhere.
 """
 
 from __future__ import annotations
 
+from collections import deque
 import inspect
 import threading
 import time
-from typing import Any
+from typing import Any, Callable
 
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -47,6 +52,13 @@ except ImportError:  # pragma: no cover - the name moved between rclpy releases
 
 WAITABLE_PERIOD = 5.0   # s wall: QoS-event waitables are served at least this often
 SHUTDOWN_CHECK = 0.1    # s wall: spin() re-checks the context at least this often
+#: Idle moments (`TickExecutor.later`), s wall: nothing came for IDLE_QUIET (the gaps inside the
+#: plant's burst of a tick's samples are 5-50 us, measured) since the last callback, or for
+#: IDLE_QUIET_AFTER_JOB since the last idle job (one job per gap between the 500 Hz ticks); work
+#: that has waited IDLE_MAX_WAIT for one runs anyway.
+IDLE_QUIET = 0.0001
+IDLE_QUIET_AFTER_JOB = 0.01
+IDLE_MAX_WAIT = 0.5
 
 
 class _WaitPlan:
@@ -107,6 +119,8 @@ class TickExecutor(SingleThreadedExecutor):
         super().__init__(context=context)
         self._plan: _WaitPlan | None = None
         self._last_slow = time.monotonic()
+        self._idle_jobs: deque[tuple[Callable[..., Any], tuple, float]] = deque()
+        self._busy_since_job = True     # a callback ran since the last idle job
         #: The container's in-process routes (`flapping_flight.nodes.intra`), run after each
         #: callback; None: every message goes through DDS.
         self.intra: Any = None
@@ -147,14 +161,21 @@ class TickExecutor(SingleThreadedExecutor):
             if not self._is_shutdown:
                 self._spin_once(timeout_sec)
 
+    def later(self, work: Callable[..., Any], *args: Any) -> None:
+        """Run ``work(*args)`` at an idle moment: nothing has come for a while (`IDLE_QUIET`).
+
+        For what the 500 Hz chain does not wait for (the nodes' 1 Hz diagnostics,
+        `flapping_flight.nodes.diagnostics.after_tick`): one job per gap between two bursts
+        of work, in order, so that it runs in the slack after a tick's command rather than in
+        front of, or amid, the next tick's samples; after `IDLE_MAX_WAIT` without an idle
+        moment it runs anyway.
+        """
+        self._idle_jobs.append((work, args, time.monotonic()))
+
     def _spin_once(self, timeout_sec: float | None) -> None:
         nodes = self.get_nodes()
         intra = self.intra
-        if intra is not None:
-            intra.check()
-            key = (intra.version, *_plan_key(nodes))
-        else:
-            key = _plan_key(nodes)
+        key = _plan_key(nodes) if intra is None else (intra.version, *_plan_key(nodes))
         plan = self._plan
         if plan is None or plan.key != key:
             plan = self._plan = _WaitPlan(key, nodes, [self._guard, self._sigint_gc],
@@ -163,28 +184,65 @@ class TickExecutor(SingleThreadedExecutor):
             super().spin_once(timeout_sec)
             self._drain()
             return
-        if self._pending_tasks() or (plan.waitables
-                                     and time.monotonic() - self._last_slow > WAITABLE_PERIOD):
+        if self._pending_tasks():
             self._hand_over()
         try:
-            self._wait_and_run(plan, timeout_sec_to_nsec(timeout_sec))
+            job, due_since = self._idle_job(plan)
+            if job is None:
+                if self._wait_and_run(plan, timeout_sec_to_nsec(timeout_sec)):
+                    self._busy_since_job = True
+                return
+            # Work for an idle moment: first a quiet window, in which what comes is served.
+            quiet = IDLE_QUIET if self._busy_since_job else IDLE_QUIET_AFTER_JOB
+            if self._wait_and_run(plan, timeout_sec_to_nsec(quiet)):
+                self._busy_since_job = True
+                if time.monotonic() - due_since < IDLE_MAX_WAIT:
+                    return
         except InvalidHandle:
             self._plan = None  # an entity went away under us: rebuild next time
+            return
+        self._busy_since_job = False
+        job()
+        self._drain()
+
+    def _idle_job(self, plan: _WaitPlan) -> tuple[Callable[[], Any] | None, float]:
+        """Return the work due for an idle moment and since when (time.monotonic), or None.
+
+        A job of `later`; else the in-process routes' look at the graph (`IntraProcess.check`,
+        about once a second, up to 3 ms measured: 1-2 ticks in real time); else the hand-over
+        that serves the QoS-event waitables (every `WAITABLE_PERIOD`, 0.1-1.1 ms).
+        """
+        if self._idle_jobs:
+            return self._run_later_job, self._idle_jobs[0][2]
+        now = time.monotonic()
+        intra = self.intra
+        if intra is not None and intra.check_due(now):
+            return intra.check, intra.check_due_since()
+        if plan.waitables and now - self._last_slow > WAITABLE_PERIOD:
+            return self._hand_over, self._last_slow + WAITABLE_PERIOD
+        return None, now
+
+    def _run_later_job(self) -> None:
+        work, args, _ = self._idle_jobs.popleft()
+        work(*args)
 
     def _drain(self) -> None:
         """Run the in-process deliveries the callbacks so far have queued."""
         if self.intra is not None:
             self.intra.drain()
 
-    def _wait_and_run(self, plan: _WaitPlan, timeout_nsec: int) -> None:
-        """Wait once on the plan's entities; run what is ready, in rclpy's order per kind."""
+    def _wait_and_run(self, plan: _WaitPlan, timeout_nsec: int) -> bool:
+        """Wait once on the plan's entities; run what is ready, in rclpy's order per kind.
+
+        Returns whether anything was ready (False: the wait timed out, or a shutdown).
+        """
         wait_set = plan.wait_set
         wait_set.clear_entities()
         for add, handle in plan.adds:
             add(handle)
         wait_set.wait(timeout_nsec)
         if self._is_shutdown or not self._context.ok():
-            return
+            return False
         guards_ready = wait_set.get_ready_entities('guard_condition')
         node_guard = False
         for gc in plan.node_guards:
@@ -219,6 +277,7 @@ class TickExecutor(SingleThreadedExecutor):
         # work for the base only when a task waits.
         if node_guard or (guards_ready and self._pending_tasks()):
             self._hand_over()
+        return bool(guards_ready) or any(ready.values())
 
     def _pending_tasks(self) -> bool:
         """Return whether a task (a coroutine callback, a future's continuation) is not done."""

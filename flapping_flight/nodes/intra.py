@@ -20,8 +20,6 @@ published on a routed topic is serialized once (DDS carries those bytes) and a m
 subscription gets it deserialized. All of a topic's local subscriptions are routed, message
 ones too, so the order across topics between two nodes of the process is kept (the policy's
 setpoint jump and its first residual reach the controller in the order it published them).
-Work a node hands to `later` (its diagnostics, `flapping_flight.nodes.diagnostics.after_tick`)
-runs after that.
 
 The DDS subscriptions stay (``ros2 node info`` and the graph look as before), but while every
 publisher of a routed topic is in this process they are left out of the executor's wait set
@@ -93,9 +91,6 @@ class IntraProcess:
         #: Set by the executor around its callbacks: routed DDS publications wait for `drain`.
         self.hold_dds = False
         self._local_publishers: dict[str, int] = {}
-        self._later: list[tuple[Callable, tuple]] = []
-        for node in self._nodes:
-            node.run_later = self.later
         by_topic: dict[str, list[tuple[Any, _Inbox]]] = {}
         for node in nodes:
             for sub in node.subscriptions:
@@ -146,15 +141,9 @@ class IntraProcess:
         pub.publish = publish
 
     def drain(self) -> None:
-        """Deliver the queued messages in-process, in order; the held DDS copies; one `later` job.
-
-        One job per drain, the rest at the next ones (a drain follows every callback): the
-        four nodes' 1 Hz diagnostics fall due on one tick, 0.3-0.6 ms each (measured), and
-        together they held the next tick's chain up by about 2 ms.
-        """
-        queue, held, work = self._queue, self._held, self._later
-        ran = False
-        while queue or held or (work and not ran):
+        """Deliver the queued messages in-process, in order; then the held DDS copies."""
+        queue, held = self._queue, self._held
+        while queue or held:
             while queue:
                 inbox, buf = queue.popleft()
                 if inbox.with_info:
@@ -167,10 +156,6 @@ class IntraProcess:
             while held:
                 publish_dds, buf = held.popleft()
                 publish_dds(buf)
-            if work and not ran:
-                ran = True
-                fn, args = work.pop(0)
-                fn(*args)
 
     def release(self) -> None:
         """Stop holding DDS publications; publish what is still held (a callback raised)."""
@@ -179,9 +164,13 @@ class IntraProcess:
             publish_dds, buf = self._held.popleft()
             publish_dds(buf)
 
-    def later(self, work: Callable[..., Any], *args: Any) -> None:
-        """Run ``work(*args)`` at the end of a `drain`, after its deliveries (one job a drain)."""
-        self._later.append((work, args))
+    def check_due(self, now: float) -> bool:
+        """Return whether `check` would look at the graph at `now` (time.monotonic)."""
+        return now >= self._next_check
+
+    def check_due_since(self) -> float:
+        """Return the time.monotonic() from which `check` looks at the graph again."""
+        return self._next_check
 
     def check(self, now: float | None = None, force: bool = False) -> list[str]:
         """Mute the routed subscriptions of topics without a publisher in another process.

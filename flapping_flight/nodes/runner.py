@@ -112,8 +112,10 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from ..realtime import tight_timer_slack
     signal_stops = (KeyboardInterrupt, ExternalShutdownException, RuntimeError)
     _register_stack_dump()
+    tight_timer_slack()     # before rclpy's threads, which inherit it
     rclpy.init(args=sys.argv if args is None else args)
     nodes: list[Any] = []
     code = 0
@@ -123,6 +125,8 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         share_clock(nodes)
         freeze_startup_objects()
         executor = make_executor()
+        for node in nodes:      # `diagnostics.after_tick`: work for the executor's idle moments
+            node.run_later = getattr(executor, 'later', None)
         intra = route_in_process(nodes, executor)
         if intra is not None and intra.routes:
             nodes[0].get_logger().info('in-process delivery: ' + ', '.join(
