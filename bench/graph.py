@@ -77,7 +77,10 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    per-second ``machine_steal_pct``: over the reports in which the hypervisor took nothing
    (``realtime_unstolen_reports`` of them), ``realtime_missed_ticks_pct_unstolen`` and
    ``imu_to_cmd_p99_ms_unstolen`` (nan under ``UNSTOLEN_MIN_COMMANDS`` commands): the graph's
-   own figures, apart from the host's.
+   own figures, apart from the host's. ``realtime_plant_cpu_us_per_tick`` and
+   ``realtime_stack_cpu_us_per_tick``: the CPU time sim_node's process and the flight-stack
+   container (all their threads, ``/proc/<pid>/stat``) used per tick over both windows, which
+   the hypervisor's steal does not enter: what the graph's own work costs.
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
 stderr; the launcher's logs to a temporary folder named there. Every wait is bounded; every
@@ -433,20 +436,34 @@ def start_graph(mode: str, domain: str, logdir: Path):
     return proc, log_path
 
 
-def stop_graph(proc: subprocess.Popen, log_path: Path) -> None:
-    """Stop the launcher (it stops its nodes); kill any node it left running."""
-    _stop_group(proc, STOP_S)
+def launched(log_path: Path) -> list[tuple[str, int]]:
+    """Return the (node or process name, pid) the launcher's log says it started."""
     try:
         text = log_path.read_text(errors='replace')
     except OSError:
-        text = ''
-    for name, pid in re.findall(r'\[launch\] started (\S+) \(pid (\d+)\)', text):
-        pid = int(pid)
+        return []
+    return [(name, int(pid)) for name, pid in re.findall(
+        r'\[launch\] started (?:process )?(\S+) (?:\([^)]*\) )?\(pid (\d+)', text)]
+
+
+def cpu_seconds(pid: int) -> float:
+    """Return the CPU time a process has used so far (all its threads), nan when it is gone."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')  # utime + stime
+
+
+def stop_graph(proc: subprocess.Popen, log_path: Path) -> None:
+    """Stop the launcher (it stops its nodes); kill any node it left running."""
+    _stop_group(proc, STOP_S)
+    for name, pid in launched(log_path):
         try:
             cmdline = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
         except OSError:
             continue  # gone
-        if name in cmdline:
+        if name in cmdline or 'node_container' in cmdline:
             _say(f'{name} (pid {pid}) outlived the launcher: SIGKILL')
             try:
                 os.killpg(pid, signal.SIGKILL)
@@ -501,6 +518,8 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
     try:
         _say(f'realtime: takeoff: {obs.call_takeoff(proc)}')
         before = CpuTimes.now()
+        processes = launched(log_path)
+        cpu_before = {name: cpu_seconds(pid) for name, pid in processes}
         first, last = obs.sim_window(REALTIME_SIM_S, proc, 'realtime flight')
         ticks = _counter(last, 'ticks') - _counter(first, 'ticks')
         late = _counter(last, 'late_commands') - _counter(first, 'late_commands')
@@ -514,8 +533,15 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
              f'{obs.mode()}; since the start: {last[2].get("late_commands")} late, '
              f'{last[2].get("lost_ticks")} lost of {last[2].get("ticks")} ticks')
         obs.start_latency()
-        obs.sim_window(REALTIME_LATENCY_SIM_S, proc, 'realtime latency window')
+        _, end = obs.sim_window(REALTIME_LATENCY_SIM_S, proc, 'realtime latency window')
         obs.stop_latency()
+        cpu = {name: cpu_seconds(pid) - cpu_before[name] for name, pid in processes}
+        all_ticks = _counter(end, 'ticks') - _counter(first, 'ticks')
+        _say('realtime: CPU time per tick over both windows: ' + ', '.join(
+            f'{name} {1e6 * c / all_ticks:.0f} us' for name, c in cpu.items()))
+        out['realtime_plant_cpu_us_per_tick'] = 1e6 * cpu.get('sim_node', math.nan) / all_ticks
+        out['realtime_stack_cpu_us_per_tick'] = (
+            1e6 * cpu.get('flight_stack', math.nan) / all_ticks)
         shares = CpuTimes.now().since(before)
         _say(f'realtime: over both windows {_shares_text(shares)}')
         out['realtime_steal_pct'] = shares['steal_pct']
@@ -653,7 +679,8 @@ def main() -> None:
              'realtime_missed_ticks_pct', 'imu_to_cmd_p50_ms', 'imu_to_cmd_p99_ms',
              'imu_to_cmd_rx_p99_ms', 'realtime_steal_pct', 'realtime_idle_pct',
              'realtime_unstolen_reports', 'realtime_missed_ticks_pct_unstolen',
-             'imu_to_cmd_p99_ms_unstolen')
+             'imu_to_cmd_p99_ms_unstolen', 'realtime_plant_cpu_us_per_tick',
+             'realtime_stack_cpu_us_per_tick')
     for name in names:
         _figure(name, figures.get(name, math.nan))
     _say(f'done in {time.monotonic() - wall0:.0f} s wall')

@@ -35,6 +35,16 @@ of a window and `StealMeter` the steal of successive windows, so a benchmark, or
 started on a machine that has lost `STEAL_WARN_PCT` of its time since boot is warned
 (`steal_warnings`).
 
+**Receive threads.** Fast DDS hands a process the samples it receives in threads of its own
+(named ``dds.shm.<port>`` and ``dds.udp.<port>`` by Fast DDS 2.14), which inherit the
+process's SCHED_FIFO priority; a FIFO thread does not preempt another of its priority, so a
+sample arriving while both CPUs run the plant's and the stack's main threads waited for one of
+them to block. Measured here (session 18, per-sample trace of the flight-stack container in
+real time): from the plant's publication of an IMU sample to its reception in the container
+p50 27-32 us, p90 122-133 us at the nodes' priority; p50 23, p90 55 us one above it. A node
+process at SCHED_FIFO puts its receive threads one priority above itself
+(`raise_receive_threads`, in `flapping_flight.nodes.runner`); they only hand samples over.
+
 **Timer slack.** Linux lets the timed waits of a normal task expire up to its *timer slack*
 late (50 us by default) so that it can merge wake-ups; SCHED_FIFO tasks have none. Measured
 here (session 18): an rcl wait with a zero timeout and nothing ready took 83 us of wall time at
@@ -65,6 +75,11 @@ STEAL_WARN_PCT = 0.5   # % of the CPU time stolen since boot that warns a real-t
 PR_SET_TIMERSLACK = 29  # prctl(2) options (linux/prctl.h)
 PR_GET_TIMERSLACK = 30
 TIMER_SLACK_NS = 1      # `tight_timer_slack`: 0 would mean "the default" to prctl
+#: Fast DDS 2.14's receive threads (`raise_receive_threads`), by their names' prefixes; the
+#: shared-memory transport's watchdog thread starts with one of them and receives nothing.
+RECEIVE_THREAD_PREFIXES = ('dds.shm.', 'dds.udp.')
+NOT_RECEIVE_THREADS = ('dds.shm.wdog',)
+TASKS = Path('/proc/self/task')
 #: The one DAMOS action that only counts (every other one moves, reclaims or promotes pages).
 PASSIVE_ACTIONS = ('stat',)
 
@@ -83,6 +98,48 @@ def lowest_fifo(reset_on_fork: bool = True) -> bool:
     except (OSError, ValueError):
         return False
     return True
+
+
+def receive_threads(names: dict[int, str]) -> list[int]:
+    """Return the ids of the middleware's receive threads among `names` (thread id -> name)."""
+    return sorted(tid for tid, name in names.items()
+                  if name.startswith(RECEIVE_THREAD_PREFIXES) and name not in NOT_RECEIVE_THREADS)
+
+
+def thread_names(tasks: Path = TASKS) -> dict[int, str]:
+    """Return thread id -> name of the threads under `tasks` (``/proc/<pid>/task``)."""
+    names = {}
+    for task in tasks.iterdir():
+        try:
+            names[int(task.name)] = (task / 'comm').read_text().strip()
+        except (OSError, ValueError):  # a thread that has just ended
+            continue
+    return names
+
+
+def raise_receive_threads(tasks: Path = TASKS) -> tuple[int, list[int]]:
+    """Put this process's receive threads one SCHED_FIFO priority above the calling thread.
+
+    Returns (their priority, the thread ids raised); (0, []) where the calling thread is not
+    on SCHED_FIFO or the machine refuses.
+    """
+    if not sys.platform.startswith('linux') or not hasattr(os, 'sched_getscheduler'):
+        return 0, []
+    try:
+        if (os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK) != os.SCHED_FIFO:
+            return 0, []
+        priority = min(os.sched_getparam(0).sched_priority + 1,
+                       os.sched_get_priority_max(os.SCHED_FIFO))
+        raised = []
+        for tid in receive_threads(thread_names(tasks)):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                continue
+            raised.append(tid)
+    except (OSError, ValueError):
+        return 0, []
+    return priority, raised
 
 
 def tight_timer_slack() -> bool:

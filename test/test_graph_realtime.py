@@ -9,8 +9,12 @@ how much of each second the hypervisor took.
 """
 
 import math
+import os
+from pathlib import Path
+import re
 import time
 
+from flapping_flight.bringup import rt_refusal
 from flapping_flight.config import load_params
 from flapping_flight.interfaces import DIAGNOSTICS, GROUND_TRUTH, TAKEOFF
 from flapping_flight.nodes import convert
@@ -26,6 +30,25 @@ HOLD = 10.0         # s sim of hover judged
 SETTLE = 1.0        # s sim after HOVER before the judged window
 #: The bound of "holds the hover": a wing length (70 mm), as the mocap-dropout test's.
 WING_LENGTH = load_plant_config().vehicle.aero.wing_length
+
+
+def _priorities(launch_log: str) -> dict:
+    """Return {process: (priority, main thread's scheduling, receive threads')} at SCHED_FIFO.
+
+    For each process the launcher's log says it started at a SCHED_FIFO priority.
+    """
+    from flapping_flight.realtime import receive_threads, thread_names
+    found = {}
+    for name, pid, fifo in re.findall(r'\[launch\] started (?:process )?(\S+) .*?\(pid (\d+), '
+                                      r'SCHED_FIFO (\d+)\)', launch_log):
+        tasks = Path(f'/proc/{pid}/task')
+        ids = receive_threads(thread_names(tasks))
+        found[name] = (int(fifo), _scheduling(int(pid)), [_scheduling(t) for t in ids])
+    return found
+
+
+def _scheduling(tid: int) -> tuple[int, int]:
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
 
 
 @pytest.mark.ros
@@ -58,6 +81,7 @@ def test_realtime_graph_holds_the_hover_for_ten_seconds() -> None:
             time.sleep(0.3)
             reply = probe.call(TAKEOFF)
         line, = run.wait_for(('[controller_node]', 'mode HOVER'), timeout=HOVER_WAIT)
+        priorities = _priorities(run.text())
         with probe.lock:
             t_hover = gt[-1][1]
         probe.wait_for(lambda: gt[-1][1] >= t_hover + SETTLE + HOLD, HOLD * 3, 'ten seconds')
@@ -75,6 +99,12 @@ def test_realtime_graph_holds_the_hover_for_ten_seconds() -> None:
     wall = window[-1][0] - window[0][0]
     sim = window[-1][1] - window[0][1]
     assert math.isclose(wall, sim, rel_tol=0.05), (wall, sim)
+    # The nodes' processes at their SCHED_FIFO priority, their DDS receive threads one above
+    # (flapping_flight.realtime.raise_receive_threads), where the machine grants it.
+    assert priorities or rt_refusal(1) is not None, text
+    for name, (fifo, main, receive) in priorities.items():
+        assert main == (os.SCHED_FIFO, fifo), (name, main)
+        assert receive and set(receive) == {(os.SCHED_FIFO, fifo + 1)}, (name, receive)
     # sim_node reports the hypervisor's share of each second (Linux /proc/stat), a percentage.
     steals = [float(d['machine_steal_pct']) for d in sim_diag[1:]]
     assert steals and all(0.0 <= v <= 100.0 for v in steals), steals

@@ -11,7 +11,8 @@ import time
 
 from flapping_flight.bringup import rt_refusal
 from flapping_flight.realtime import (CpuTimes, damon_reclaimers, damon_warnings, fifo_thread,
-                                      LOWEST_FIFO, paused_damon, STEAL_KEY, StealMeter)
+                                      LOWEST_FIFO, paused_damon, raise_receive_threads,
+                                      STEAL_KEY, StealMeter)
 import pytest
 
 
@@ -110,6 +111,42 @@ def test_fifo_thread_lends_its_priority_to_the_threads_it_starts_then_gives_it_b
         thread.join()
     assert seen == [(os.SCHED_FIFO, LOWEST_FIFO)]
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+
+
+def test_the_receive_threads_run_one_priority_above_the_thread_that_raises_them():
+    # Threads named as Fast DDS 2.14 names its own; only the receive threads are raised.
+    if rt_refusal(LOWEST_FIFO + 1) is not None:
+        pytest.skip(f'SCHED_FIFO refused here: {rt_refusal(LOWEST_FIFO + 1)}')
+    import ctypes
+    libc = ctypes.CDLL(None)
+    release, ids = threading.Event(), {}
+
+    def named(name: str) -> None:
+        libc.prctl(15, name.encode(), 0, 0, 0)  # PR_SET_NAME
+        ids[name] = threading.get_native_id()
+        release.wait(10.0)
+
+    names = ('dds.shm.7001', 'dds.udp.7411', 'dds.shm.wdog', 'dds.ev.0', 'worker')
+    assert raise_receive_threads() == (0, [])   # not on SCHED_FIFO: nothing
+    with fifo_thread():
+        threads = [threading.Thread(target=named, args=(n,)) for n in names]
+        for t in threads:
+            t.start()
+        end = time.monotonic() + 10.0
+        while len(ids) < len(names) and time.monotonic() < end:
+            time.sleep(0.01)
+        try:
+            priority, raised = raise_receive_threads()
+            prios = {n: os.sched_getparam(tid).sched_priority for n, tid in ids.items()}
+        finally:
+            release.set()
+            for t in threads:
+                t.join()
+    assert priority == LOWEST_FIFO + 1
+    assert sorted(raised) == sorted([ids['dds.shm.7001'], ids['dds.udp.7411']])
+    assert prios == {'dds.shm.7001': LOWEST_FIFO + 1, 'dds.udp.7411': LOWEST_FIFO + 1,
+                     'dds.shm.wdog': LOWEST_FIFO, 'dds.ev.0': LOWEST_FIFO,
+                     'worker': LOWEST_FIFO}
 
 
 # Two readings of this project's test VM, 10 s apart, a lone FIFO process waking every 2 ms

@@ -221,13 +221,14 @@ class ControllerNode(Node):
             self._tick(est)
 
     def _stop_wait(self) -> None:
-        self._waiting_t = None
-        if self._wait_timer is not None:
+        # The timer runs only while a tick waits (an rcl call a tick saved otherwise).
+        if self._waiting_t is not None and self._wait_timer is not None:
             self._wait_timer.cancel()
+        self._waiting_t = None
 
     def _on_wait_timer(self) -> None:
         if self._waiting_t is None:
-            self._stop_wait()
+            self._wait_timer.cancel()
             return
         self.counters['residual_timeouts'] += 1
         self.get_logger().warn(

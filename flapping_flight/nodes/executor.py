@@ -121,6 +121,7 @@ class TickExecutor(SingleThreadedExecutor):
         self._last_slow = time.monotonic()
         self._idle_jobs: deque[tuple[Callable[..., Any], tuple, float]] = deque()
         self._busy_since_job = True     # a callback ran since the last idle job
+        self._replan = True             # look at the nodes' entities before the next wait
         #: The container's in-process routes (`flapping_flight.nodes.intra`), run after each
         #: callback; None: every message goes through DDS.
         self.intra: Any = None
@@ -173,14 +174,20 @@ class TickExecutor(SingleThreadedExecutor):
         self._idle_jobs.append((work, args, time.monotonic()))
 
     def _spin_once(self, timeout_sec: float | None) -> None:
-        nodes = self.get_nodes()
-        intra = self.intra
-        key = _plan_key(nodes) if intra is None else (intra.version, *_plan_key(nodes))
-        plan = self._plan
-        if plan is None or plan.key != key:
-            plan = self._plan = _WaitPlan(key, nodes, [self._guard, self._sigint_gc],
-                                          self._context, () if intra is None else intra.muted)
+        plan, intra = self._plan, self.intra
+        # The nodes' entities change only with a wake of this executor (rclpy's Node.create_*
+        # and destroy_* trigger its guard), the muted subscriptions with the routes' version.
+        if (plan is None or self._replan
+                or (intra is not None and plan.key[0] != intra.version)):
+            self._replan = False
+            nodes = self.get_nodes()
+            key = (-1 if intra is None else intra.version, *_plan_key(nodes))
+            if plan is None or plan.key != key:
+                plan = self._plan = _WaitPlan(key, nodes, [self._guard, self._sigint_gc],
+                                              self._context,
+                                              () if intra is None else intra.muted)
         if plan.slow:
+            self._replan = True
             super().spin_once(timeout_sec)
             self._drain()
             return
@@ -244,6 +251,9 @@ class TickExecutor(SingleThreadedExecutor):
         if self._is_shutdown or not self._context.ok():
             return False
         guards_ready = wait_set.get_ready_entities('guard_condition')
+        guard = self._guard
+        if guards_ready and guard is not None and guard.handle.pointer in guards_ready:
+            self._replan = True     # an entity added or removed, a node added: look again
         node_guard = False
         for gc in plan.node_guards:
             if gc.handle.pointer in guards_ready:
@@ -340,5 +350,6 @@ class TickExecutor(SingleThreadedExecutor):
     def _hand_over(self) -> None:
         """Let SingleThreadedExecutor run one round of everything ready (never blocks)."""
         self._last_slow = time.monotonic()
+        self._replan = True     # its wait may have taken this executor's guard
         super().spin_once(timeout_sec=0.0)
         self._drain()

@@ -112,7 +112,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from ..realtime import tight_timer_slack
+    from ..realtime import raise_receive_threads, tight_timer_slack
     signal_stops = (KeyboardInterrupt, ExternalShutdownException, RuntimeError)
     _register_stack_dump()
     tight_timer_slack()     # before rclpy's threads, which inherit it
@@ -123,6 +123,10 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
         for factory in factories:
             nodes.append(_build(factory))
         share_clock(nodes)
+        priority, raised = raise_receive_threads()
+        if raised:
+            nodes[0].get_logger().info(f'{len(raised)} DDS receive threads at SCHED_FIFO '
+                                       f'{priority}, one above the nodes')
         freeze_startup_objects()
         executor = make_executor()
         for node in nodes:      # `diagnostics.after_tick`: work for the executor's idle moments
