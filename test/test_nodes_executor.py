@@ -125,6 +125,26 @@ def test_coroutine_callbacks_and_entities_added_while_spinning(node) -> None:
 
 
 @pytest.mark.ros
+def test_entities_created_and_destroyed_between_wake_ups_are_seen_at_the_next(node) -> None:
+    # The executor keeps its wait set until a node's entities change (bench/graph's observer
+    # destroys its latency subscriptions between two spins).
+    from std_msgs.msg import Int32
+    n, executor = node
+    got = {'a': [], 'b': []}
+    pub = n.create_publisher(Int32, 'changing', 10)
+    sub_a = n.create_subscription(Int32, 'changing', lambda m: got['a'].append(m.data), 10)
+    _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+    pub.publish(Int32(data=1))
+    _spin_until(executor, lambda: got['a'] == [1])
+    n.destroy_subscription(sub_a)
+    n.create_subscription(Int32, 'changing', lambda m: got['b'].append(m.data), 10)
+    _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+    pub.publish(Int32(data=2))
+    _spin_until(executor, lambda: got['b'] == [2])
+    assert got['a'] == [1]
+
+
+@pytest.mark.ros
 def test_paced_spin_runs_a_node_on_its_deadlines_after_taking_what_has_come(node) -> None:
     """The runner's paced spin (sim_node in real time): one thread, deadlines on the wall clock.
 
@@ -173,6 +193,30 @@ def test_an_idle_executor_sleeps(node) -> None:
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.5)
     assert time.process_time() - cpu < 0.2  # no busy loop on the executor's own guard
+
+
+@pytest.mark.ros
+def test_a_subscription_takes_as_many_messages_per_wake_up_as_its_node_asks(node) -> None:
+    from std_msgs.msg import Int32
+
+    from flapping_flight.nodes.executor import TAKES_PER_WAKE
+    n, executor = node
+    got, other = [], []
+    sub = n.create_subscription(Int32, 'bursts', lambda m: got.append(m.data), 50)
+    n.create_subscription(Int32, 'singles', lambda m: other.append(m.data), 50)
+    setattr(sub, TAKES_PER_WAKE, 3)
+    pub = n.create_publisher(Int32, 'bursts', 50)
+    pub_other = n.create_publisher(Int32, 'singles', 50)
+    _spin_until(executor, lambda: pub.get_subscription_count() == 1
+                and pub_other.get_subscription_count() == 1)
+    for i in range(5):
+        pub.publish(Int32(data=i))
+        pub_other.publish(Int32(data=i))
+    time.sleep(0.3)     # all in the readers' queues before the first wake-up
+    executor.spin_once(timeout_sec=0.05)
+    assert (got, other) == ([0, 1, 2], [0])
+    executor.spin_once(timeout_sec=0.05)
+    assert (got, other) == ([0, 1, 2, 3, 4], [0, 1])
 
 
 @pytest.mark.ros

@@ -64,7 +64,11 @@ def test_ticks_close_on_their_last_sample_in_any_interleaving():
             assert [t for _, t in samples['imu']] == [k * P_NS, k * P_NS + MS], label
             assert [t for _, t in samples['mag']] == [k * P_NS, k * P_NS + MS], label
         assert asm.counters == {'late': 0, 'out_of_order': 0, 'stalls': 0, 'skipped': 0}
+        # Two 1 kHz samples of each stream in a 2 ms tick (marg_fusion_node takes them in one
+        # wake-up of its executor).
+        assert asm.samples_per_tick('imu') == asm.samples_per_tick('mag') == 2
         assert asm.tick_end(3) == stamp_seconds(4 * PERIOD)
+    assert TickAssembler(PERIOD, ('imu',)).samples_per_tick('imu') is None
 
 
 def test_random_interleavings_give_every_tick_exactly_its_samples():

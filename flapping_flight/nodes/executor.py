@@ -11,9 +11,10 @@ and never returns from ``spin()`` on SIGINT/SIGTERM.
 What it does: one wait set of the nodes' subscriptions, timers, services, clients and guard
 conditions, rebuilt only when an entity is added or removed. Every ready timer, subscription,
 client response and service request is taken and its callback called directly, in that order
-(rclpy's), every ready one per wake-up; a client response's future runs its done-callbacks
-right there. What is left (a node's guard condition, a pending task such as a coroutine) is
-handed to the SingleThreadedExecutor's own machinery, unchanged: one such hand-over rebuilds
+(rclpy's), every ready one per wake-up (a subscription with `TAKES_PER_WAKE` up to that many
+of its messages); a client response's future runs its done-callbacks right there. What is
+left (a node's guard condition, a pending task such as a coroutine) is handed to the
+SingleThreadedExecutor's own machinery, unchanged: one such hand-over rebuilds
 the full wait set, 1-2 ms in the four-node flight stack on a fast machine and up to 13 ms on a
 slow one, so neither a service call nor a client's reply costs one (measured: the few
 hand-overs of one escape trigger used to starve the 500 Hz stream for 10-30 ms in real time,
@@ -52,6 +53,9 @@ except ImportError:  # pragma: no cover - the name moved between rclpy releases
 
 WAITABLE_PERIOD = 5.0   # s wall: QoS-event waitables are served at least this often
 SHUTDOWN_CHECK = 0.1    # s wall: spin() re-checks the context at least this often
+#: A subscription's attribute (its node sets it): how many of its messages one wake-up takes
+#: (default 1, rclpy's). marg_fusion_node takes a tick's samples of each stream in one.
+TAKES_PER_WAKE = 'takes_per_wake'
 #: Idle moments (`TickExecutor.later`), s wall: nothing came for IDLE_QUIET (the gaps inside the
 #: plant's burst of a tick's samples are 5-50 us, measured) since the last callback, or for
 #: IDLE_QUIET_AFTER_JOB since the last idle job (one job per gap between the 500 Hz ticks); work
@@ -100,15 +104,14 @@ class _WaitPlan:
 
 
 def _plan_key(nodes: list) -> tuple:
-    """Identify the entity sets of the nodes: their ids and list lengths."""
+    """Identify the entity sets of the nodes: the node and entity objects, in order."""
     key = []
     for node in nodes:
         key.append(id(node))
-        key.append(len(node._subscriptions))
-        key.append(len(node._timers))
-        key.append(len(node._services))
-        key.append(len(node._clients))
-        key.append(len(node._guards))
+        for entities in (node._subscriptions, node._timers, node._services, node._clients,
+                         node._guards):
+            key.append(len(entities))
+            key.extend(map(id, entities))
     return tuple(key)
 
 
@@ -156,6 +159,21 @@ class TickExecutor(SingleThreadedExecutor):
             self._spinning.release()
         return super().shutdown(timeout_sec)
 
+    def wake(self) -> None:
+        """Note that a node's entities changed (rclpy's Node.create_* and destroy_* call it)."""
+        self._replan = True
+        super().wake()
+
+    def add_node(self, node: Any) -> bool:
+        """Add a node (the next wait includes its entities)."""
+        self._replan = True
+        return super().add_node(node)
+
+    def remove_node(self, node: Any) -> None:
+        """Remove a node (the next wait leaves its entities out)."""
+        self._replan = True
+        super().remove_node(node)
+
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Wait for work once; run every ready callback (the base runs tasks and guards)."""
         with self._spinning:
@@ -175,8 +193,9 @@ class TickExecutor(SingleThreadedExecutor):
 
     def _spin_once(self, timeout_sec: float | None) -> None:
         plan, intra = self._plan, self.intra
-        # The nodes' entities change only with a wake of this executor (rclpy's Node.create_*
-        # and destroy_* trigger its guard), the muted subscriptions with the routes' version.
+        # The nodes' entities change only through `wake` (rclpy's Node.create_* and destroy_*
+        # call it), `add_node` and `remove_node`; the muted subscriptions with the routes'
+        # version.
         if (plan is None or self._replan
                 or (intra is not None and plan.key[0] != intra.version)):
             self._replan = False
@@ -272,8 +291,11 @@ class TickExecutor(SingleThreadedExecutor):
                 self._call_timer(plan.by_pointer['timer'].get(pointer))
                 drain()
             for pointer in ready['subscription']:
-                self._take_and_call(plan.by_pointer['subscription'].get(pointer))
-                drain()
+                sub = plan.by_pointer['subscription'].get(pointer)
+                for _ in range(getattr(sub, TAKES_PER_WAKE, 1)):
+                    if not self._take_and_call(sub):
+                        break
+                    drain()
             for pointer in ready['client']:
                 self._take_response(plan.by_pointer['client'].get(pointer))
                 drain()
@@ -297,17 +319,19 @@ class TickExecutor(SingleThreadedExecutor):
             self._tasks = [t for t in self._tasks if not t[0].done()]
             return bool(self._tasks)
 
-    def _take_and_call(self, sub: Subscription | None) -> None:
+    def _take_and_call(self, sub: Subscription | None) -> bool:
+        """Take one message of `sub` and run its callback; return whether there was one."""
         if sub is None:
-            return
+            return False
         with sub.handle:
             msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
         if msg_info is None:
-            return
+            return False
         if sub._callback_type is Subscription.CallbackType.MessageOnly:
             sub.callback(msg_info[0])
         else:
             sub.callback(*msg_info)
+        return True
 
     @staticmethod
     def _call_timer(tmr: Any) -> None:

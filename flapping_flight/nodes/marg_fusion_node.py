@@ -29,6 +29,7 @@ from flapping_flight.estimation.load import (load_gravity, load_wingbeat_frequen
 from flapping_flight.interfaces import DIAGNOSTICS, IMU_FUSED, IMU_RAW, MAG, qos_profile
 from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, OK, WARN
+from flapping_flight.nodes.executor import TAKES_PER_WAKE
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
 from flapping_flight.nodes.runner import run_node
 from flapping_flight.nodes.stack_nodes import (check_overrides, FusionNodeConfig, NODE_KEY,
@@ -68,10 +69,12 @@ class MargFusionNode(Node):
         self._diag_pub = self.create_publisher(DIAGNOSTICS.msg_type, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
         # Raw: the hot path decodes and encodes its CDR itself (`wire`).
-        self.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, self._on_imu,
-                                 qos_profile(IMU_RAW.qos), raw=True)
-        self.create_subscription(MAG.msg_type, MAG.name, self._on_mag, qos_profile(MAG.qos),
-                                 raw=True)
+        self._subs = {
+            IMU_STREAM: self.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, self._on_imu,
+                                                 qos_profile(IMU_RAW.qos), raw=True),
+            MAG_STREAM: self.create_subscription(MAG.msg_type, MAG.name, self._on_mag,
+                                                 qos_profile(MAG.qos), raw=True)}
+        self._burst_unknown = set(self._subs)
         self.get_logger().info(
             f'MARG fusion ready: {self.period * 1e3:g} ms ticks, prefilter '
             f'{self._marg.value.window * 1e3:.3g} ms')
@@ -94,7 +97,22 @@ class MargFusionNode(Node):
         sample = wire.mag_sample(buf)
         self._run(self.assembler.add(MAG_STREAM, seconds_ns(sample.t), sample))
 
+    def _learn_burst(self) -> None:
+        """Let the executor take a tick's samples of a stream in one wake-up, once known.
+
+        The assembler closes a tick on its streams' samples in any interleaving, and one tick
+        at a time a stream is never two ticks ahead of the other (`TickAssembler`): one wake-up
+        less per tick than one sample per stream each (the plant publishes two of each).
+        """
+        for stream in list(self._burst_unknown):
+            n = self.assembler.samples_per_tick(stream)
+            if n is not None:
+                setattr(self._subs[stream], TAKES_PER_WAKE, n)
+                self._burst_unknown.discard(stream)
+
     def _run(self, closed: list) -> None:
+        if self._burst_unknown:
+            self._learn_burst()
         for k, samples in closed:
             t = self.assembler.tick_end(k)
             att, tick_imu = self.stack.attitude_step(t, samples[IMU_STREAM], samples[MAG_STREAM])

@@ -202,6 +202,11 @@ class TickAssembler(Generic[S]):
         self._ticks.clear()
         self.last_closed = None
 
+    def samples_per_tick(self, stream: str) -> int | None:
+        """Return how many samples of `stream` a tick holds (None until its spacing is known)."""
+        spacing = self._state[stream].spacing_ns
+        return None if spacing is None else -(-self.period_ns // spacing)
+
     def tick_end(self, k: int) -> float:
         """Return the end time t_(k+1) [s] of tick k (stamp grid)."""
         return ns_seconds((k + 1) * self.period_ns)
