@@ -242,6 +242,39 @@ def test_work_for_idle_moments_waits_for_what_has_come_and_runs_one_job_at_a_tim
 
 
 @pytest.mark.ros
+def test_garbage_is_collected_at_idle_moments_only(node) -> None:
+    # Node processes collect garbage when the executor is idle, never in a tick's chain.
+    import gc
+    import weakref
+    n, executor = node
+    executor.later(lambda: None)     # work that a look at what is ready does not run
+    executor.collect_when_idle()
+    try:
+        assert not gc.isenabled()
+        collected = []
+
+        class Cycle:
+            pass
+
+        def make_cycle() -> None:
+            a = Cycle()
+            a.me = a
+            weakref.finalize(a, collected.append, 'cycle')
+        make_cycle()
+        # Past the generation-0 threshold of live allocations: nothing collects without us.
+        keep = [[] for _ in range(2 * gc.get_threshold()[0])]
+        assert not collected
+        executor.spin_once(timeout_sec=0.0)  # a look (the plant's at its tick): no idle work
+        assert not collected
+        for _ in range(4):
+            executor.spin_once(timeout_sec=0.05)
+        assert collected == ['cycle'] and gc.get_count()[0] < gc.get_threshold()[0]
+        del keep
+    finally:
+        gc.enable()
+
+
+@pytest.mark.ros
 def test_work_for_idle_moments_runs_anyway_when_the_executor_is_never_idle(node) -> None:
     from flapping_flight.nodes.executor import IDLE_MAX_WAIT
     n, executor = node

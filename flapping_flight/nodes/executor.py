@@ -36,6 +36,7 @@ while they have no publisher elsewhere.
 from __future__ import annotations
 
 from collections import deque
+import gc
 import inspect
 import threading
 import time
@@ -124,6 +125,8 @@ class TickExecutor(SingleThreadedExecutor):
         self._last_slow = time.monotonic()
         self._idle_jobs: deque[tuple[Callable[..., Any], tuple, float]] = deque()
         self._busy_since_job = True     # a callback ran since the last idle job
+        self._idle_gc = False           # `collect_when_idle`
+        self._gc_due_since: float | None = None
         self._replan = True             # look at the nodes' entities before the next wait
         #: The container's in-process routes (`flapping_flight.nodes.intra`), run after each
         #: callback; None: every message goes through DDS.
@@ -191,6 +194,29 @@ class TickExecutor(SingleThreadedExecutor):
         """
         self._idle_jobs.append((work, args, time.monotonic()))
 
+    def collect_when_idle(self) -> None:
+        """Collect garbage at idle moments only: Python's automatic collection is turned off.
+
+        The collector runs when the allocations since the last collection pass its threshold,
+        at whatever instruction makes the 700th, a tick's chain included (gen 0 took 30-100 us
+        in the flight-stack container, about 30 times a second). Here the same collections
+        (the same thresholds, generation by generation) wait for an idle moment, at most
+        `IDLE_MAX_WAIT`. For the process's lifetime (`flapping_flight.nodes.runner`).
+        """
+        gc.disable()
+        self._idle_gc = True
+
+    def _collect(self) -> None:
+        """Collect the oldest generation whose count has passed its threshold, as CPython does."""
+        self._gc_due_since = None
+        counts, thresholds = gc.get_count(), gc.get_threshold()
+        gen = 0
+        for g in (2, 1):
+            if thresholds[g] and counts[g] >= thresholds[g]:
+                gen = g
+                break
+        gc.collect(gen)
+
     def _spin_once(self, timeout_sec: float | None) -> None:
         plan, intra = self._plan, self.intra
         # The nodes' entities change only through `wake` (rclpy's Node.create_* and destroy_*
@@ -214,6 +240,8 @@ class TickExecutor(SingleThreadedExecutor):
             self._hand_over()
         try:
             job, due_since = self._idle_job(plan)
+            if job is not None and timeout_sec is not None and timeout_sec < IDLE_QUIET:
+                job = None      # a look at what is ready (the plant's at its tick): no idle work
             if job is None:
                 if self._wait_and_run(plan, timeout_sec_to_nsec(timeout_sec)):
                     self._busy_since_job = True
@@ -234,13 +262,18 @@ class TickExecutor(SingleThreadedExecutor):
     def _idle_job(self, plan: _WaitPlan) -> tuple[Callable[[], Any] | None, float]:
         """Return the work due for an idle moment and since when (time.monotonic), or None.
 
-        A job of `later`; else the in-process routes' look at the graph (`IntraProcess.check`,
+        A job of `later`; else a garbage collection (`collect_when_idle`); else the in-process
+        routes' look at the graph (`IntraProcess.check`,
         about once a second, up to 3 ms measured: 1-2 ticks in real time); else the hand-over
         that serves the QoS-event waitables (every `WAITABLE_PERIOD`, 0.1-1.1 ms).
         """
         if self._idle_jobs:
             return self._run_later_job, self._idle_jobs[0][2]
         now = time.monotonic()
+        if self._idle_gc and gc.get_count()[0] >= gc.get_threshold()[0]:
+            if self._gc_due_since is None:
+                self._gc_due_since = now
+            return self._collect, self._gc_due_since
         intra = self.intra
         if intra is not None and intra.check_due(now):
             return intra.check, intra.check_due_since()
@@ -274,9 +307,9 @@ class TickExecutor(SingleThreadedExecutor):
         if guards_ready and guard is not None and guard.handle.pointer in guards_ready:
             self._replan = True     # an entity added or removed, a node added: look again
         node_guard = False
-        for gc in plan.node_guards:
-            if gc.handle.pointer in guards_ready:
-                gc._executor_triggered = True  # the base executor runs its callback
+        for condition in plan.node_guards:
+            if condition.handle.pointer in guards_ready:
+                condition._executor_triggered = True  # the base executor runs its callback
                 node_guard = True
         ready = {kind: wait_set.get_ready_entities(kind)
                  for kind in ('timer', 'subscription', 'client', 'service')}

@@ -129,6 +129,8 @@ def run_nodes(factories: Sequence[Callable[[], Any]], args: list[str] | None = N
                                        f'{priority}, one above the nodes')
         freeze_startup_objects()
         executor = make_executor()
+        if hasattr(executor, 'collect_when_idle'):
+            executor.collect_when_idle()    # no collection inside a tick's chain
         for node in nodes:      # `diagnostics.after_tick`: work for the executor's idle moments
             node.run_later = getattr(executor, 'later', None)
         intra = route_in_process(nodes, executor)
