@@ -24,8 +24,9 @@ every ``WAITABLE_PERIOD`` seconds (5 s: a warning a few seconds late costs nothi
 hand-overs at 4 per second, 0.1-1.1 ms each in the flight-stack container, were measured among
 the late commands in real time). Work nothing waits for runs at idle moments (`later`): when
 some is due the executor first waits a short quiet window, serving what comes in it, and runs
-one piece once nothing has: the nodes' 1 Hz diagnostics, that periodic hand-over and the
-in-process routes' look at the graph, which used to run in front of a tick's samples. A node
+one piece once nothing has: the nodes' 1 Hz diagnostics, that periodic hand-over, the
+in-process routes' look at the graph, which used to run in front of a tick's samples, and, in
+node processes (`collect_when_idle`), the garbage collector. A node
 with a coroutine callback makes the executor run everything the base's way. Single-threaded
 like its base: one callback at a time, in the spinning thread. In a container, ``intra``
 (`flapping_flight.nodes.intra`) delivers what a callback published to the other nodes of the
