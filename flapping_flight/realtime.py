@@ -41,7 +41,9 @@ process's SCHED_FIFO priority; a FIFO thread does not preempt another of its pri
 sample arriving while both CPUs run the plant's and the stack's main threads waited for one of
 them to block. Measured here (session 18, per-sample trace of the flight-stack container in
 real time): from the plant's publication of an IMU sample to its reception in the container
-p50 27-32 us, p90 122-133 us at the nodes' priority; p50 23, p90 55 us one above it. A node
+p50 27-32 us, p90 122-133 us at the nodes' priority; p50 23, p90 55 us one above it, and
+bench/graph.py's ``imu_to_cmd_p50_ms`` 0.399-0.453 against 0.433-0.513 in four runs each,
+alternated (README, performance). A node
 process at SCHED_FIFO puts its receive threads one priority above itself
 (`raise_receive_threads`, in `flapping_flight.nodes.runner`); they only hand samples over.
 
@@ -72,8 +74,7 @@ PROC_STAT = Path('/proc/stat')
 STAT_HEAD_BYTES = 512  # the aggregate cpu line, first in /proc/stat, is well within this
 STEAL_KEY = 'machine_steal_pct'  # the /diagnostics value of a `StealMeter.report`
 STEAL_WARN_PCT = 0.5   # % of the CPU time stolen since boot that warns a real-time graph
-PR_SET_TIMERSLACK = 29  # prctl(2) options (linux/prctl.h)
-PR_GET_TIMERSLACK = 30
+PR_SET_TIMERSLACK = 29  # prctl(2) option (linux/prctl.h)
 TIMER_SLACK_NS = 1      # `tight_timer_slack`: 0 would mean "the default" to prctl
 #: Fast DDS 2.14's receive threads (`raise_receive_threads`), by their names' prefixes; the
 #: shared-memory transport's watchdog thread starts with one of them and receives nothing.

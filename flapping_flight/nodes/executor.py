@@ -26,12 +26,12 @@ the late commands in real time). Work nothing waits for runs at idle moments (`l
 some is due the executor first waits a short quiet window, serving what comes in it, and runs
 one piece once nothing has: the nodes' 1 Hz diagnostics, that periodic hand-over, the
 in-process routes' look at the graph, which used to run in front of a tick's samples, and, in
-node processes (`collect_when_idle`), the garbage collector. A node
-with a coroutine callback makes the executor run everything the base's way. Single-threaded
-like its base: one callback at a time, in the spinning thread. In a container, ``intra``
-(`flapping_flight.nodes.intra`) delivers what a callback published to the other nodes of the
-process right after that callback, and leaves the subscriptions it serves out of the wait set
-while they have no publisher elsewhere.
+node processes (`collect_when_idle`), the garbage collector. A node with a coroutine callback
+makes the executor run everything the base's way. Single-threaded like its base: one callback
+at a time, in the spinning thread. In a container, ``intra`` (`flapping_flight.nodes.intra`)
+delivers what a callback published to the other nodes of the process right after that
+callback, and leaves the subscriptions it serves out of the wait set while they have no
+publisher elsewhere.
 """
 
 from __future__ import annotations
@@ -213,7 +213,7 @@ class TickExecutor(SingleThreadedExecutor):
         counts, thresholds = gc.get_count(), gc.get_threshold()
         gen = 0
         for g in (2, 1):
-            if thresholds[g] and counts[g] >= thresholds[g]:
+            if thresholds[g] and counts[g] > thresholds[g]:
                 gen = g
                 break
         gc.collect(gen)
@@ -264,14 +264,14 @@ class TickExecutor(SingleThreadedExecutor):
         """Return the work due for an idle moment and since when (time.monotonic), or None.
 
         A job of `later`; else a garbage collection (`collect_when_idle`); else the in-process
-        routes' look at the graph (`IntraProcess.check`,
-        about once a second, up to 3 ms measured: 1-2 ticks in real time); else the hand-over
-        that serves the QoS-event waitables (every `WAITABLE_PERIOD`, 0.1-1.1 ms).
+        routes' look at the graph (`IntraProcess.check`, about once a second, up to 3 ms
+        measured: 1-2 ticks in real time); else the hand-over that serves the QoS-event
+        waitables (every `WAITABLE_PERIOD`, 0.1-1.1 ms).
         """
         if self._idle_jobs:
             return self._run_later_job, self._idle_jobs[0][2]
         now = time.monotonic()
-        if self._idle_gc and gc.get_count()[0] >= gc.get_threshold()[0]:
+        if self._idle_gc and gc.get_count()[0] > gc.get_threshold()[0]:
             if self._gc_due_since is None:
                 self._gc_due_since = now
             return self._collect, self._gc_due_since
