@@ -47,6 +47,22 @@ def _priorities(launch_log: str) -> dict:
     return found
 
 
+def _rates_per_second(window: list) -> list[float]:
+    """Return sim seconds per wall second over each whole sim second of (wall, sim, _) samples."""
+    rates = []
+    t0 = window[0][1]
+    for k in range(int(window[-1][1] - t0)):
+        part = [(w, t) for w, t, _ in window if t0 + k <= t <= t0 + k + 1]
+        rates.append((part[-1][1] - part[0][1]) / (part[-1][0] - part[0][0]))
+    return rates
+
+
+def _counter(diags: list, key: str) -> float:
+    """Return the growth of a sim_node counter over its /diagnostics reports."""
+    values = [float(d[key]) for d in diags if key in d]
+    return values[-1] - values[0] if values else math.nan
+
+
 def _scheduling(tid: int) -> tuple[int, int]:
     return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
 
@@ -95,10 +111,18 @@ def test_realtime_graph_holds_the_hover_for_ten_seconds() -> None:
     assert window[-1][1] - window[0][1] > HOLD - 0.1
     errors = [float(np.linalg.norm(p - [0.0, 0.0, altitude])) for _, _, p in window]
     assert max(errors) < WING_LENGTH, f'max {max(errors):.3f} m from the hover point'
-    # Paced to the wall clock: the sim seconds took as many wall seconds (within 5 %).
+    # Paced to the wall clock: second by second, a sim second takes a wall second (within 3 %
+    # in the median second, never 5 % faster: no catch-up burst). The plant's own stalls (the
+    # hypervisor holding its vCPU: it slips, sim time pauses) slow single seconds down, so the
+    # whole window is only bounded loosely (a fresh clone's took 10.68 s for 10).
+    rates = _rates_per_second(window)
     wall = window[-1][0] - window[0][0]
     sim = window[-1][1] - window[0][1]
-    assert math.isclose(wall, sim, rel_tol=0.05), (wall, sim)
+    stalls = (f'slips {_counter(sim_diag, "slips")}, steal per second '
+              f'{[d.get("machine_steal_pct") for d in sim_diag[1:]]}')
+    assert abs(float(np.median(rates)) - 1.0) < 0.03, (rates, stalls)
+    assert max(rates) < 1.05, (rates, stalls)
+    assert math.isclose(wall, sim, rel_tol=0.15), (wall, sim, stalls)
     # The nodes' processes at their SCHED_FIFO priority, their DDS receive threads one above
     # (flapping_flight.realtime.raise_receive_threads), where the machine grants it.
     assert priorities or rt_refusal(1) is not None, text
