@@ -212,7 +212,7 @@ def test_a_subscription_takes_as_many_messages_per_wake_up_as_its_node_asks(node
     for i in range(5):
         pub.publish(Int32(data=i))
         pub_other.publish(Int32(data=i))
-    time.sleep(0.3)     # all in the readers' queues before the first wake-up
+    time.sleep(1.0)     # all in the readers' queues before the first wake-up
     executor.spin_once(timeout_sec=0.05)
     assert (got, other) == ([0, 1, 2], [0])
     executor.spin_once(timeout_sec=0.05)
@@ -231,9 +231,9 @@ def test_work_for_idle_moments_waits_for_what_has_come_and_runs_one_job_at_a_tim
     _spin_until(executor, lambda: pub.get_subscription_count() == 1)
     for i in range(5):
         pub.publish(Int32(data=i))
-    for j in range(3):
+    time.sleep(1.0)     # all five in the reader's queue before the first look
+    for j in range(3):  # (handed over now: work older than IDLE_MAX_WAIT runs anyway)
         executor.later(log.append, f'job {j}')
-    time.sleep(0.3)     # all five in the reader's queue before the first look
     for _ in range(7):
         executor.spin_once(timeout_sec=0.05)
     assert log == [0, 1, 2, 3, 4, 'job 0', 'job 1']
