@@ -79,8 +79,9 @@ node), plus, only during the latency window, imu/data_raw and wingbeat_cmd. Phas
    ``imu_to_cmd_p99_ms_unstolen`` (nan under ``UNSTOLEN_MIN_COMMANDS`` commands): the graph's
    own figures, apart from the host's. ``realtime_plant_cpu_us_per_tick`` and
    ``realtime_stack_cpu_us_per_tick``: the CPU time sim_node's process and the flight-stack
-   container (all their threads, ``/proc/<pid>/stat``) used per tick over both windows, which
-   the hypervisor's steal does not enter: what the graph's own work costs.
+   container (all their threads, ``/proc/<pid>/stat``) used per tick over both windows: what
+   the graph's own work costs, though not apart from the host (measured, README: it rises with
+   the steal, the host slowing the CPUs it leaves the guest).
 
 ``load_average_1min`` is printed first and last (the machine is shared). Details go to
 stderr; the launcher's logs to a temporary folder named there. Every wait is bounded; every
@@ -95,7 +96,6 @@ import bisect
 import math
 import os
 from pathlib import Path
-import re
 import signal
 import struct
 import subprocess
@@ -438,12 +438,12 @@ def start_graph(mode: str, domain: str, logdir: Path):
 
 def launched(log_path: Path) -> list[tuple[str, int]]:
     """Return the (node or process name, pid) the launcher's log says it started."""
+    from flapping_flight.bringup import started_processes
     try:
         text = log_path.read_text(errors='replace')
     except OSError:
         return []
-    return [(name, int(pid)) for name, pid in re.findall(
-        r'\[launch\] started (?:process )?(\S+) (?:\([^)]*\) )?\(pid (\d+)', text)]
+    return [(name, pid) for name, pid, _ in started_processes(text)]
 
 
 def cpu_seconds(pid: int) -> float:

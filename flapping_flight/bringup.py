@@ -865,6 +865,21 @@ def rt_refusal(priority: int = 1) -> str | None:
     return lines[-1] if lines else f'exit code {probe.returncode}'
 
 
+#: The launcher's line for a process it started (`Launcher.start`), read back by
+#: `started_processes`: ``started NAME (pid N[, SCHED_FIFO P]...`` for a node,
+#: ``started process NAME (its nodes) (pid N...`` for a container.
+STARTED_LINE = re.compile(r'\[launch\] started (?:process )?(?P<name>\S+) (?:\([^)]*\) )?'
+                          r'\(pid (?P<pid>\d+)(?:, SCHED_FIFO (?P<fifo>\d+))?')
+
+
+def started_processes(log: str) -> list[tuple[str, int, int]]:
+    """Return (name, pid, SCHED_FIFO priority or 0) of each process a launcher's `log` started.
+
+    The name is the node's, or the process's for a container (``flight_stack``).
+    """
+    return [(m['name'], int(m['pid']), int(m['fifo'] or 0)) for m in STARTED_LINE.finditer(log)]
+
+
 def realtime_warnings(launches: Iterable[Launch],
                       damon_root: str | os.PathLike = DAMON_ADMIN,
                       stat: str | os.PathLike = PROC_STAT) -> list[str]:

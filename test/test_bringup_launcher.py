@@ -65,7 +65,7 @@ def test_nice_lowers_the_priority_of_that_node_only(dummies) -> None:
 
 def test_rt_priority_runs_that_node_sched_fifo_where_granted(dummies) -> None:
     import os
-    from flapping_flight.bringup import rt_refusal
+    from flapping_flight.bringup import rt_refusal, started_processes
     tmp, env = dummies
     graph = write_graph(tmp, [{'name': 'flight', 'rt_priority': 3}, {'name': 'logger'}])
     proc = start_launcher(graph, env)
@@ -80,6 +80,9 @@ def test_rt_priority_runs_that_node_sched_fifo_where_granted(dummies) -> None:
     # Started by a launcher on SCHED_FIFO, a node without a priority is on normal scheduling.
     assert '[logger] logger scheduler other' in out.splitlines()
     refused = rt_refusal(3)
+    # The launcher's "started" lines read back (bench/graph.py, the real-time graph test).
+    assert sorted(started_processes(err)) == sorted(
+        [('flight', pids['flight'], 0 if refused else 3), ('logger', pids['logger'], 0)]), err
     if refused is None:
         assert '[flight] flight scheduler fifo 3' in out.splitlines()
         assert re.search(r'started flight \(pid \d+, SCHED_FIFO 3\)', err), err

@@ -11,7 +11,6 @@ how much of each second the hypervisor took.
 import math
 import os
 from pathlib import Path
-import re
 import time
 
 from flapping_flight.bringup import rt_refusal
@@ -37,13 +36,13 @@ def _priorities(launch_log: str) -> dict:
 
     For each process the launcher's log says it started at a SCHED_FIFO priority.
     """
+    from flapping_flight.bringup import started_processes
     from flapping_flight.realtime import receive_threads, thread_names
     found = {}
-    for name, pid, fifo in re.findall(r'\[launch\] started (?:process )?(\S+) .*?\(pid (\d+), '
-                                      r'SCHED_FIFO (\d+)\)', launch_log):
-        tasks = Path(f'/proc/{pid}/task')
-        ids = receive_threads(thread_names(tasks))
-        found[name] = (int(fifo), _scheduling(int(pid)), [_scheduling(t) for t in ids])
+    for name, pid, fifo in started_processes(launch_log):
+        if fifo:
+            ids = receive_threads(thread_names(Path(f'/proc/{pid}/task')))
+            found[name] = (fifo, _scheduling(pid), [_scheduling(t) for t in ids])
     return found
 
 
