@@ -79,11 +79,16 @@ class Processes:
             try:
                 codes[name] = proc.wait(timeout=max(0.1, end - time.monotonic()))
             except subprocess.TimeoutExpired:
-                proc.send_signal(STACK_DUMP_SIGNAL)
-                time.sleep(STACK_DUMP_WAIT)
-                proc.kill()
+                dump_and_kill(proc)
                 codes[name] = proc.wait(timeout=STOP_TIMEOUT)
         return codes
+
+
+def dump_and_kill(proc: subprocess.Popen) -> None:
+    """Ask a hung node for its threads' stacks (the runner's `STACK_DUMP_SIGNAL`), then SIGKILL."""
+    proc.send_signal(STACK_DUMP_SIGNAL)
+    time.sleep(STACK_DUMP_WAIT)
+    proc.kill()
 
 
 class Launch:

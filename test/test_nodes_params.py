@@ -12,7 +12,7 @@ import time
 
 from flapping_flight.nodes.runner import STACK_DUMP_SIGNAL
 from flapping_flight.realtime import TIMER_SLACK_NS
-from nodes_graph import BIN, Probe, Processes, STACK_DUMP_WAIT
+from nodes_graph import BIN, dump_and_kill, Probe, Processes
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -53,9 +53,7 @@ def test_an_invalid_parameter_file_exits_2_naming_the_file_and_key(tmp_path: Pat
             try:
                 out, _ = proc.communicate(timeout=START)
             except subprocess.TimeoutExpired:
-                proc.send_signal(STACK_DUMP_SIGNAL)
-                time.sleep(STACK_DUMP_WAIT)
-                proc.kill()
+                dump_and_kill(proc)
                 out, _ = proc.communicate(timeout=10)
                 pytest.fail(f'{case}: still running after {START:g} s; its output and stacks:\n'
                             f'{out}')
