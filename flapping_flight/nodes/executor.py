@@ -276,8 +276,8 @@ class TickExecutor(SingleThreadedExecutor):
                 self._gc_due_since = now
             return self._collect, self._gc_due_since
         intra = self.intra
-        if intra is not None and intra.check_due(now):
-            return intra.check, intra.check_due_since()
+        if intra is not None and now >= intra.next_check:
+            return intra.check, intra.next_check
         if plan.waitables and now - self._last_slow > WAITABLE_PERIOD:
             return self._hand_over, self._last_slow + WAITABLE_PERIOD
         return None, now

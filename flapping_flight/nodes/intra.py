@@ -164,12 +164,9 @@ class IntraProcess:
             publish_dds, buf = self._held.popleft()
             publish_dds(buf)
 
-    def check_due(self, now: float) -> bool:
-        """Return whether `check` would look at the graph at `now` (time.monotonic)."""
-        return now >= self._next_check
-
-    def check_due_since(self) -> float:
-        """Return the time.monotonic() from which `check` looks at the graph again."""
+    @property
+    def next_check(self) -> float:
+        """The time.monotonic() from which `check` looks at the graph again."""
         return self._next_check
 
     def check(self, now: float | None = None, force: bool = False) -> list[str]:
