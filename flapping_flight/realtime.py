@@ -43,9 +43,9 @@ them to block. Measured here (session 18, per-sample trace of the flight-stack c
 real time): from the plant's publication of an IMU sample to its reception in the container
 p50 27-32 us, p90 122-133 us at the nodes' priority; p50 23, p90 55 us one above it, and
 bench/graph.py's ``imu_to_cmd_p50_ms`` 0.399-0.453 against 0.433-0.513 in four runs each,
-alternated (README, performance). A node
-process at SCHED_FIFO puts its receive threads one priority above itself
-(`raise_receive_threads`, in `flapping_flight.nodes.runner`); they only hand samples over.
+alternated (README, performance). A node process at SCHED_FIFO puts its receive threads one
+priority above itself (`raise_receive_threads`, in `flapping_flight.nodes.runner`); they only
+hand samples over.
 
 **Timer slack.** Linux lets the timed waits of a normal task expire up to its *timer slack*
 late (50 us by default) so that it can merge wake-ups; SCHED_FIFO tasks have none. Measured
