@@ -526,9 +526,10 @@ def realtime(obs: Observer, domain: str, logdir: Path, period: float) -> dict[st
         lost = _counter(last, 'lost_ticks') - _counter(first, 'lost_ticks')
         out['realtime_missed_ticks_pct'] = 100.0 * (late + lost) / max(ticks, 1.0)
         slips = _counter(last, 'slips') - _counter(first, 'slips')
+        slipped = _counter(last, 'slipped') - _counter(first, 'slipped')
         _say(f'realtime: {ticks:.0f} ticks from t={first[1]:.2f} to {last[1]:.2f} s sim '
              f'(rtf {_rtf(first, last):.3f}): {late:.0f} late commands, {lost:.0f} lost ticks, '
-             f'{slips:.0f} slips of the plant (its own stalls);'
+             f'{slips:.0f} slips of the plant (its own stalls, {slipped:.3f} s in all);'
              f' controller modes on its 1 Hz diagnostics {"/".join(obs.modes)}, now '
              f'{obs.mode()}; since the start: {last[2].get("late_commands")} late, '
              f'{last[2].get("lost_ticks")} lost of {last[2].get("ticks")} ticks')

@@ -17,13 +17,14 @@ Real time: ticks are paced to the wall clock and apply, on the same pipelined sc
 command answering the data they need, or the newest older one when that has not come (a late
 tick); a command older than ``node.realtime_stale`` counts as lost. When the node falls more
 than ``node.realtime_max_lag`` behind (its process stalled), the plant slips (counted in
-``slips``) rather than integrating a burst of ticks no command could answer. The pacing runs
-in the executor's own thread (`flapping_flight.nodes.runner` waits for messages until the next
-tick is due, takes what has come, then calls `SimNode.run_due`): with a pacing thread beside
-the executor the two fought for the GIL, and the command callback waited behind the plant's
-integration (measured: the sim received commands a median 1.0 ms, p90 2.7 ms after it had
-published the data they answer, and 8-30 % of the ticks were late). Every callback and every
-tick runs in that one thread, so the node holds no lock.
+``slips``, the wall seconds it let pass in ``slipped``) rather than integrating a burst of
+ticks no command could answer. The pacing runs in the executor's own thread
+(`flapping_flight.nodes.runner` waits for messages until the next tick is due, takes what has
+come, then calls `SimNode.run_due`): with a pacing thread beside the executor the two fought
+for the GIL, and the command callback waited behind the plant's integration (measured: the sim
+received commands a median 1.0 ms, p90 2.7 ms after it had published the data they answer, and
+8-30 % of the ticks were late). Every callback and every tick runs in that one thread, so the
+node holds no lock.
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ class SimNode(Node):
         self.commands: dict[int, Any] = {}
         self.last_cmd = np.zeros(4)
         self.counters = {'ticks': 0, 'rejected_commands': 0, 'timeouts': 0, 'late_commands': 0,
-                         'lost_ticks': 0, 'slips': 0}
+                         'lost_ticks': 0, 'slips': 0, 'slipped': 0.0}
         self.command_lost = False
         self._wait_since = time.monotonic()
         self._pace_origin = (time.monotonic(), self.plant.t)
@@ -400,8 +401,9 @@ class SimNode(Node):
             # simulator below real time does, rather than integrate a burst of ticks that no
             # command can answer yet. The schedule restarts from this tick, so the next ones
             # leave the stack its whole period again.
-            self._next_due = start
             self.counters['slips'] += 1
+            self.counters['slipped'] += start - self._next_due
+            self._next_due = start
         if cfg.mode == 'lockstep' and not self.command_lost:
             self._pacing = False
             self._wait_since = time.monotonic()
