@@ -52,3 +52,4 @@ player:
       start_delay: 0.5              # s (wall) after creating publishers, for DDS discovery
       subscriber_wait: 5.0          # s (wall), then until every publisher has a subscriber
       ack_wait: 2.0                 # s (wall) for the last messages' acknowledgements at the end
+      max_lag: 0.002                # s (wall); a message later than this slips the playback

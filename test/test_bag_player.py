@@ -67,6 +67,25 @@ def test_playback_clock_maps_bag_time_to_wall_time():
         PlaybackClock(0, 0.0, 0.0, 0.0)
 
 
+def test_a_late_player_slips_instead_of_bursting():
+    # 1 kHz of bag time at rate 1, max_lag 2 ms: the player wakes 30 ms late for the message of
+    # bag t = 10 ms (a stall). Catching up would publish 30 messages at once; it slips instead.
+    clock = PlaybackClock(bag_start_ns=0, start_offset_s=0.0, rate=1.0, wall_start_s=100.0,
+                          max_lag=0.002)
+    assert clock.pace(clock.due_wall(9_000_000), 100.0105) == pytest.approx(100.009)  # 1.5 ms
+    assert clock.slips == 0
+    assert clock.pace(clock.due_wall(10_000_000), 100.040) == 100.040
+    assert clock.slips == 1 and clock.slipped_s == pytest.approx(0.030)
+    # The bag time paused for the stall: now is the late message's time, and the next message
+    # keeps its recorded 1 ms spacing.
+    assert clock.bag_time_ns(100.040) == 10_000_000
+    assert clock.due_wall(11_000_000) == pytest.approx(100.041)
+    # Without a max_lag (rosbag2's way) the player catches up.
+    eager = PlaybackClock(0, 0.0, 1.0, 100.0)
+    assert eager.pace(eager.due_wall(10_000_000), 100.040) == pytest.approx(100.010)
+    assert eager.due_wall(11_000_000) == pytest.approx(100.011) and eager.slips == 0
+
+
 def test_plan_selects_remaps_and_adapts_qos(bag):
     with BagReader(bag) as reader:
         topics = reader.topics

@@ -11,6 +11,7 @@ share one log time over the time to the next one. No rclpy, no clock reads.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 import re
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
@@ -43,6 +44,9 @@ class PlayerConfig:
     ack_wait: float = spec(unit='s', lo=0.0,
                            doc='at the end, wait up to this long for the reliable subscribers '
                                'to acknowledge the last messages before the publishers go')
+    max_lag: float = spec(unit='s', lo=0.0,
+                          doc='a message this much later than due (the player stalled) slips '
+                              'the playback instead of a catch-up burst (`PlaybackClock.pace`)')
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,15 +124,40 @@ def plan_topics(topics: Mapping[str, TopicInfo], selected: Sequence[str] | None,
 
 
 class PlaybackClock:
-    """Map between bag log time [ns] and wall time [s] for one playback."""
+    """Map between bag log time [ns] and wall time [s] for one playback.
+
+    `pace` lets the playback slip after a stall of the player (its process, or the whole
+    machine, held): the bag time pauses for as long as the player was late, and the messages
+    after keep their recorded spacing. Catching up instead publishes every message that came
+    due during the stall at once, and that burst overruns keep-last subscribers (the sensor QoS
+    keeps 10): a replay into fusion nodes lost samples on every attempt at 3-30 % steal, even at
+    0.08x. ``slips`` and ``slipped_s`` count them.
+    """
 
     def __init__(self, bag_start_ns: int, start_offset_s: float, rate: float,
-                 wall_start_s: float) -> None:
+                 wall_start_s: float, max_lag: float = math.inf) -> None:
         if rate <= 0:
             raise ValueError(f'rate must be > 0, got {rate}')
         self.origin_ns = bag_start_ns + int(round(start_offset_s * 1e9))
         self.rate = rate
         self.wall_start_s = wall_start_s
+        self.max_lag = max_lag
+        self.slips = 0
+        self.slipped_s = 0.0
+
+    def pace(self, due: float, now: float) -> float:
+        """Return the wall time [s] a message due at `due` goes, it being `now` (wall [s]).
+
+        More than ``max_lag`` late, the playback slips by the lag: the message is due now, and
+        so is the bag time `bag_time_ns` gives for now.
+        """
+        lag = now - due
+        if lag <= self.max_lag:
+            return due
+        self.wall_start_s += lag
+        self.slips += 1
+        self.slipped_s += lag
+        return now
 
     def due_wall(self, log_time_ns: int) -> float:
         """Return the wall time [s] at which a message logged at `log_time_ns` is published."""

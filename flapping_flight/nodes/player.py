@@ -34,6 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='speed factor (default: params/recorder.yaml player.rate)')
     parser.add_argument('--start-offset', type=float, default=None, metavar='S',
                         help='skip the first S seconds of bag time')
+    parser.add_argument('--max-lag', type=float, default=None, metavar='S',
+                        help='slip the playback when a message is this late (default: '
+                             'params/recorder.yaml player.max_lag; a large value catches up '
+                             'in a burst instead)')
     parser.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
                         help='play only these topics (recorded names)')
     parser.add_argument('--exclude', default=None, metavar='REGEX',
@@ -55,7 +59,7 @@ def load_config(args: argparse.Namespace) -> PlayerConfig:
     """Return the player config: the parameter file's values with the options over them."""
     source = str(resolve(args.params))
     values = dict(load_params(args.params, node='player').get('player', {}))
-    overrides = {'rate': args.rate, 'start_offset': args.start_offset,
+    overrides = {'rate': args.rate, 'start_offset': args.start_offset, 'max_lag': args.max_lag,
                  'publish_clock': args.clock, 'clock_rate': args.clock_rate}
     values.update({k: v for k, v in overrides.items() if v is not None})
     return build(PlayerConfig, values, source, 'player.')
@@ -105,7 +109,8 @@ def play(reader: BagReader, config: PlayerConfig, topics: list[str] | None,
     while (time.monotonic() < deadline
            and any(pub.get_subscription_count() == 0 for pub in publishers.values())):
         time.sleep(0.02)
-    clock = PlaybackClock(reader.start_ns, config.start_offset, config.rate, time.monotonic())
+    clock = PlaybackClock(reader.start_ns, config.start_offset, config.rate, time.monotonic(),
+                          config.max_lag)
     clock_period = 1.0 / config.clock_rate
     next_clock = clock.wall_start_s
 
@@ -122,6 +127,7 @@ def play(reader: BagReader, config: PlayerConfig, topics: list[str] | None,
         due = clock.due_wall(play_ns)
         while True:
             now = time.monotonic()
+            due = clock.pace(due, now)  # before /clock: after a slip it shows the new bag time
             if clock_pub is not None and now >= next_clock:
                 next_clock = tick(now)
             if now >= due:
@@ -132,6 +138,9 @@ def play(reader: BagReader, config: PlayerConfig, topics: list[str] | None,
         counts[msg.topic] += 1
     if clock_pub is not None:
         tick(time.monotonic())
+    if clock.slips:
+        log.info(f'the playback slipped {clock.slips} times, {clock.slipped_s:.3f} s in all '
+                 f'(the player more than max_lag {config.max_lag:g} s late)')
     # A reliable message still unacknowledged when its publisher is destroyed is lost (seen: the
     # bag's last message, once in a fresh clone's test run).
     from rclpy.duration import Duration
