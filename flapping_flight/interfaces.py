@@ -95,6 +95,17 @@ TOPICS = (CLOCK_TOPIC, IMU_RAW, MAG, MOCAP_POSE, IMU_FUSED, ODOM, SETPOINT, WING
 SERVICES = (ESCAPE_TRIGGER, TAKEOFF, LAND, TRACK, MANEUVER, SIM_RESET, ARM, DISARM)
 
 
+def qos_overriding() -> Any:
+    """Return the options that let a subscription's QoS be set by node parameters, ROS 2's way.
+
+    ``-p qos_overrides./imu/data_raw.subscription.depth:=2000`` (also ``history`` and
+    ``reliability``), read once when the node starts: a bag replayed into a node on a loaded
+    machine keeps every sample in a deep queue where the sensor QoS's 10 overflow in a stall.
+    """
+    from rclpy.qos_overriding_options import QoSOverridingOptions
+    return QoSOverridingOptions.with_default_policies()
+
+
 def qos_profile(name: str) -> Any:
     """Return the rclpy QoSProfile for a profile name used in this module."""
     from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,

@@ -18,9 +18,13 @@ recorder on sim time (the graph's default) logs everything it takes within one /
 after a stall a whole backlog, at one time: tens to hundreds of messages the player must then
 publish at once, which keep-last subscribers cannot all take.
 
-The replay is best effort, as the sensor topics are (keep-last 10, no back pressure): a fusion
-node starved of CPU for longer than its queues last loses samples, and one lost sample moves the
-attitude by 0.01-1 deg for seconds. A replay whose nodes provably did not see every sample
+The replay is best effort, as the sensor topics are (no back pressure): a fusion node starved of
+CPU for longer than its queues last loses samples, and one lost sample moves the attitude by
+0.01-1 deg for seconds. With the sensor QoS's keep-last 10, every replay of a run at 3-30 %
+steal lost samples, even at 0.08x; so the replay nodes take deep queues (`QUEUE_DEPTH`, through
+ROS 2's ``qos_overrides`` parameters, `flapping_flight.interfaces.qos_overriding`), and the
+player slips after a stall of its own rather than publish what came due in a burst
+(``player.max_lag``). A replay whose nodes provably did not see every sample
 (missing ticks, a tick's mean specific force not the recorded one, the nodes' own counters) is
 played once more, slower; a replay without such a loss must agree, or the test fails. It fails
 too when every replay lost samples, as they do when another job's lockstep graph runs flat out
@@ -71,6 +75,9 @@ PLAY_MARGIN = 30.0        # s wall a playback may take beyond its own duration (
 # third attempt at 0.08x leaves the keep-last 10 queues 125 ms.
 SIM_PACES = (0.2, 0.14, 0.08)
 START_DELAY = 2.5         # s wall: the player's wait for discovery before the first message
+# Messages each replay node's subscriptions keep: 8 s of the 1 kHz IMU stream at the fastest
+# replay (0.24x), where the sensor QoS keeps 10 (40 ms).
+QUEUE_DEPTH = 2000
 MOCAP_MARGIN = 0.1        # s: a pose is surely delivered this long after its capture (25 ms)
 
 # Agreement of a replay without lost samples. Measured (8 replays of 6 flights): attitude equal
@@ -248,6 +255,10 @@ def _replay(bag: Path, out: Path, rate: float, log_dir: Path, duration: float) -
     `duration`: the wall seconds the bag's raw topics span (the playback takes that / rate).
     """
     sim_time = ['-p', 'use_sim_time:=true']
+
+    def deep(*topics: str) -> list[str]:
+        return [a for t in topics
+                for a in ('-p', f'qos_overrides.{t}.subscription.depth:={QUEUE_DEPTH}')]
     stack = ['--params-file', str(ROOT / 'params' / 'stack.yaml')]
     procs: list[_Proc] = []
     try:
@@ -260,13 +271,15 @@ def _replay(bag: Path, out: Path, rate: float, log_dir: Path, duration: float) -
         procs.append(recorder)
         marg = _Proc('marg_fusion_node', [
             str(BIN / 'marg_fusion_node'), '--ros-args', *stack, *sim_time,
-            '-r', f'imu/data:={REPLAY}/imu/data'], log_dir)
+            *deep('/imu/data_raw', '/imu/mag'), '-r', f'imu/data:={REPLAY}/imu/data'], log_dir)
         position = _Proc('position_fusion_node', [
             str(BIN / 'position_fusion_node'), '--ros-args', *stack, *sim_time,
+            *deep('/mocap/pose', '/clock', f'{REPLAY}/imu/data'),
             '-r', f'imu/data:={REPLAY}/imu/data', '-r', f'odom:={REPLAY}/odom'], log_dir)
         # The negative control: the same fusion without the mocap stream (a topic nobody plays).
         blind = _Proc('position_fusion_node_no_mocap', [
             str(BIN / 'position_fusion_node'), '--ros-args', *stack, *sim_time,
+            *deep('/clock', f'{REPLAY}/imu/data'),
             '-r', '__node:=position_fusion_node_no_mocap', '-r', f'mocap/pose:={BLIND}/mocap/pose',
             '-r', f'imu/data:={REPLAY}/imu/data', '-r', f'odom:={BLIND}/odom',
             '-r', f'/diagnostics:={BLIND}/diagnostics'], log_dir)

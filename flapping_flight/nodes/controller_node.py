@@ -66,8 +66,8 @@ from flapping_flight.control import (ControllerParams, Estimate, Mode, Residual,
 from flapping_flight.control.params import NODE as CONTROLLER_NODE, validate
 from flapping_flight.estimation.load import load_gravity
 from flapping_flight.interfaces import (CONTROLLER_STATE, DIAGNOSTICS, LAND, MANEUVER, ODOM,
-                                        POLICY_RESIDUAL, qos_profile, SETPOINT, SETPOINT_JUMP,
-                                        TAKEOFF, TRACK, WINGBEAT_CMD, WORLD_FRAME)
+                                        POLICY_RESIDUAL, qos_overriding, qos_profile, SETPOINT,
+                                        SETPOINT_JUMP, TAKEOFF, TRACK, WINGBEAT_CMD, WORLD_FRAME)
 from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, ERROR, OK, WARN
 from flapping_flight.nodes.params import (ConfigParameters, ParameterFileError,
@@ -145,7 +145,7 @@ class ControllerNode(Node):
         self.create_subscription(POLICY_RESIDUAL.msg_type, POLICY_RESIDUAL.name,
                                  self._on_residual, qos_profile(POLICY_RESIDUAL.qos), raw=True)
         self.create_subscription(ODOM.msg_type, ODOM.name, self._on_odom, qos_profile(ODOM.qos),
-                                 raw=True)
+                                 raw=True, qos_overriding_options=qos_overriding())
         self.create_subscription(SETPOINT.msg_type, SETPOINT.name, self._on_setpoint,
                                  qos_profile(SETPOINT.qos))
         self.create_service(TAKEOFF.srv_type, TAKEOFF.name, self._on_takeoff)

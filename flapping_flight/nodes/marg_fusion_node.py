@@ -26,7 +26,8 @@ from flapping_flight.config import ConfigError
 from flapping_flight.estimation import MargConfig, MargFilter
 from flapping_flight.estimation.load import (load_gravity, load_wingbeat_frequency, MARG_KEY,
                                              MARG_NODE)
-from flapping_flight.interfaces import DIAGNOSTICS, IMU_FUSED, IMU_RAW, MAG, qos_profile
+from flapping_flight.interfaces import (DIAGNOSTICS, IMU_FUSED, IMU_RAW, MAG, qos_overriding,
+                                        qos_profile)
 from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, OK, WARN
 from flapping_flight.nodes.executor import TAKES_PER_WAKE
@@ -71,9 +72,11 @@ class MargFusionNode(Node):
         # Raw: the hot path decodes and encodes its CDR itself (`wire`).
         self._subs = {
             IMU_STREAM: self.create_subscription(IMU_RAW.msg_type, IMU_RAW.name, self._on_imu,
-                                                 qos_profile(IMU_RAW.qos), raw=True),
+                                                 qos_profile(IMU_RAW.qos), raw=True,
+                                                 qos_overriding_options=qos_overriding()),
             MAG_STREAM: self.create_subscription(MAG.msg_type, MAG.name, self._on_mag,
-                                                 qos_profile(MAG.qos), raw=True)}
+                                                 qos_profile(MAG.qos), raw=True,
+                                                 qos_overriding_options=qos_overriding())}
         self._burst_unknown = set(self._subs)
         self.get_logger().info(
             f'MARG fusion ready: {self.period * 1e3:g} ms ticks, prefilter '

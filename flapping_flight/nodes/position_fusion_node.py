@@ -40,7 +40,7 @@ from flapping_flight.estimation import PositionConfig, PositionFilter
 from flapping_flight.estimation.load import (load_gravity, MARG_KEY, MARG_NODE, POSITION_KEY,
                                              POSITION_NODE)
 from flapping_flight.interfaces import (CLOCK_TOPIC, DIAGNOSTICS, IMU_FUSED, MOCAP_POSE, ODOM,
-                                        qos_profile)
+                                        qos_overriding, qos_profile)
 from flapping_flight.nodes import convert, wire
 from flapping_flight.nodes.diagnostics import after_tick, diagnostic_array, OK, WARN
 from flapping_flight.nodes.params import ConfigParameters, ParameterFileError
@@ -91,12 +91,15 @@ class PositionFusionNode(Node):
                                                qos_profile(DIAGNOSTICS.qos))
         # Raw: the hot path decodes and encodes its CDR itself (`wire`).
         self.create_subscription(MOCAP_POSE.msg_type, MOCAP_POSE.name, self._on_mocap,
-                                 qos_profile(MOCAP_POSE.qos), raw=True)
+                                 qos_profile(MOCAP_POSE.qos), raw=True,
+                                 qos_overriding_options=qos_overriding())
         if self._gate:
             self.create_subscription(CLOCK_TOPIC.msg_type, CLOCK_TOPIC.name, self._on_clock,
-                                     qos_profile(CLOCK_TOPIC.qos), raw=True)
+                                     qos_profile(CLOCK_TOPIC.qos), raw=True,
+                                     qos_overriding_options=qos_overriding())
         self.create_subscription(IMU_FUSED.msg_type, IMU_FUSED.name, self._on_imu,
-                                 qos_profile(IMU_FUSED.qos), raw=True)
+                                 qos_profile(IMU_FUSED.qos), raw=True,
+                                 qos_overriding_options=qos_overriding())
         self.get_logger().info('position fusion ready' + (
             f': ticks wait for {CLOCK_TOPIC.name} (use_sim_time)' if self._gate else ''))
 
