@@ -29,7 +29,7 @@ import time
 from flapping_flight.escape import load_escape_config
 from flapping_flight.interfaces import (ARM, DIAGNOSTICS, ESCAPE_TRIGGER, MOCAP_POSE,
                                         qos_profile, TAKEOFF)
-from flapping_flight.realtime import fifo_thread, paused_damon, stopped_note
+from flapping_flight.realtime import fifo_thread, paused_damon, StealMeter, stopped_note
 from flapping_flight.stack import load_stack_config
 import numpy as np
 
@@ -48,6 +48,11 @@ SENTINEL_PRIORITY = 50       # SCHED_FIFO priority of the stall sentinels, above
 MACHINE_STALL = 0.02         # s: a sentinel woken this late saw its CPU taken from the machine
 SENTINEL_PERIOD = 0.005      # s between a sentinel's wake-ups (at 1 ms the two took 0.09 core)
 MACHINE_RETRIES = 2          # flights flown again after a failure during a machine stall
+# The hypervisor's share of the CPU time over a flight at which a failure counts as the
+# machine's too: from 0.8 % on, no real-time graph run met its 1 ms p99 (session 18), and a
+# fresh clone's escape failed at about 10 % with no single 20 ms stall (a command 28 ms old
+# at the bridge, the robot's watchdog cut, the tilt limit).
+MACHINE_STEAL_PCT = 1.0
 # Escapes flown in all when the maneuver itself fails (the link and the hover held): through the
 # bridge on the 2-core test machine, the emulated robot's plant sharing it, an escape succeeded
 # in 10 of 10 flights in one hour and 14 of 26 in a slower one (session 15).
@@ -335,7 +340,8 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
     DAMON's page reclaim, which the kernel runs above every real-time task once the graph has
     starved it (`flapping_flight.realtime`), is stopped for the flights where we may stop it,
     and stderr says so. A failed flight is flown again (`MACHINE_RETRIES` at most) when the
-    `Sentinels` saw the machine itself stall during it; an escape whose maneuver failed
+    `Sentinels` saw the machine itself stall during it, or the hypervisor took
+    `MACHINE_STEAL_PCT` or more of the CPU time over it; an escape whose maneuver failed
     (`ManeuverFailed`: the trigger accepted with the link and the hover healthy) is flown again
     until one of `ESCAPE_FLIGHTS` succeeds. stderr says why each time; any other failure
     fails at once.
@@ -350,15 +356,21 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
         stalled = maneuvers = 0
         while True:
             sentinels = Sentinels(env)
+            steal = StealMeter()
             try:
                 _fly_once(link, cut, escape, env)
                 return
             except AssertionError as exc:
                 stalls = sentinels.stalls()
+                stolen = steal.read()
                 what = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
-                if stalls and stalled < MACHINE_RETRIES:
+                host = ('the hypervisor took ' + ('an unknown share' if stolen is None else
+                                                  f'{stolen:.2f} %') + ' of the CPU time')
+                sys.stderr.write(f'flight failed: {host}, {len(stalls)} machine stalls\n')
+                if ((stalls or (stolen is not None and stolen >= MACHINE_STEAL_PCT))
+                        and stalled < MACHINE_RETRIES):
                     stalled += 1
-                    why = 'while the machine stalled: ' + ', '.join(
+                    why = f'while the machine stalled ({host}): ' + ', '.join(
                         f'{length * 1e3:.0f} ms at {start:.3f}' for start, length in stalls)
                 elif isinstance(exc, ManeuverFailed) and maneuvers + 1 < ESCAPE_FLIGHTS:
                     maneuvers += 1
