@@ -425,7 +425,9 @@ def _fly_once(link: str, cut: bool, escape: bool, env: dict[str, str]) -> None:
             modes = {m for t, m in monitor.modes if start <= t <= end}
         assert not changes and modes == {'HOVER'}, (changes, modes)
         assert len(z) > 100 * HOVER_S                             # 200 Hz mocap
-        assert np.all(np.abs(z - SEQ.hover_altitude) < HOVER_TOL), (z.min(), z.max())
+        assert np.all(np.abs(z - SEQ.hover_altitude) < HOVER_TOL), (
+            f'mocap altitude {z.min():.3f}-{z.max():.3f} m over the hover, not within '
+            f'{HOVER_TOL} m of {SEQ.hover_altitude} m')
         if escape:
             # From hover the policy flies the escape and the controller hovers at its target:
             # accepted, a move beyond the completion distance, no floor contact, HOVER again.
