@@ -46,6 +46,7 @@ TRIGGER_TIMEOUT = 10.0       # s, escape/trigger asked again until the hover is 
 RT_PRIORITY = 10             # SCHED_FIFO priority of the emulator, when permitted
 SENTINEL_PRIORITY = 50       # SCHED_FIFO priority of the stall sentinels, above every process
 MACHINE_STALL = 0.02         # s: a sentinel woken this late saw its CPU taken from the machine
+SENTINEL_REPORT = 0.005      # s: shorter stops are reported with a failure, not counted
 SENTINEL_PERIOD = 0.005      # s between a sentinel's wake-ups (at 1 ms the two took 0.09 core)
 MACHINE_RETRIES = 2          # flights flown again after a failure during a machine stall
 # The hypervisor's share of the CPU time over a flight at which a failure counts as the
@@ -299,7 +300,8 @@ class Sentinels:
     No process of ours can delay them, only the machine (the hypervisor taking the virtual
     CPU, an interrupt storm) or the kernel (its fair server running starved normal tasks, its
     kernel threads among them, above every real-time priority: `flapping_flight.realtime`):
-    a sentinel woken `MACHINE_STALL` late saw that CPU stop for everyone. On a real robot the
+    a sentinel woken `MACHINE_STALL` late saw that CPU stop for everyone (and the shorter
+    stops from `SENTINEL_REPORT` on are reported with a failure). On a real robot the
     firmware runs on a microcontroller of its own; here the emulated robot, the bridge and the
     stack stop together, and a stop longer than the command age limit can end in the robot's
     watchdog cut whatever the stack does. Without the SCHED_FIFO grant there are no sentinels,
@@ -313,19 +315,20 @@ class Sentinels:
             return
         for cpu in sorted(os.sched_getaffinity(0)):
             self.procs.append(Process([sys.executable, '-c', SENTINEL, str(cpu),
-                                       str(SENTINEL_PRIORITY), str(MACHINE_STALL),
+                                       str(SENTINEL_PRIORITY), str(SENTINEL_REPORT),
                                        str(SENTINEL_PERIOD)], env))
         for proc in self.procs:
             proc.wait_for('sentinel up', 10.0)
 
-    def stalls(self) -> list[tuple[float, float]]:
-        """Return the machine stalls seen so far: (wall time it began, seconds)."""
+    def stalls(self, at_least: float = MACHINE_STALL) -> list[tuple[float, float]]:
+        """Return the stops of `at_least` seen so far: (wall time it began, seconds)."""
         out = []
         for proc in self.procs:
             for line in list(proc.lines):
                 if line.startswith('stall '):
                     _, start, length = line.split()
-                    out.append((float(start), float(length)))
+                    if float(length) >= at_least:
+                        out.append((float(start), float(length)))
         return sorted(out)
 
     def close(self) -> None:
@@ -362,11 +365,15 @@ def fly(link: str, cut: bool, escape: bool = False) -> None:
                 return
             except AssertionError as exc:
                 stalls = sentinels.stalls()
+                stops = [length for _, length in sentinels.stalls(SENTINEL_REPORT)]
                 stolen = steal.read()
                 what = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
                 host = ('the hypervisor took ' + ('an unknown share' if stolen is None else
                                                   f'{stolen:.2f} %') + ' of the CPU time')
-                sys.stderr.write(f'flight failed: {host}, {len(stalls)} machine stalls\n')
+                sys.stderr.write(
+                    f'flight failed: {host}, {len(stalls)} machine stalls; the CPUs stopped '
+                    f'{len(stops)} times for {SENTINEL_REPORT * 1e3:.0f} ms or more'
+                    + (f' (longest {max(stops) * 1e3:.0f} ms)' if stops else '') + '\n')
                 if ((stalls or (stolen is not None and stolen >= MACHINE_STEAL_PCT))
                         and stalled < MACHINE_RETRIES):
                     stalled += 1
