@@ -120,15 +120,16 @@ def test_a_node_dumps_its_stacks_on_the_dump_signal_and_runs_on(
     assert codes == {'marg_fusion_node': 0}, (codes, procs.log('marg_fusion_node')[-3000:])
 
 
-# The fusion nodes built in one process with ROS 2's QoS override parameters; each prints the
-# depth of its subscriptions.
+# The fusion nodes and the controller built in one process with ROS 2's QoS override parameters;
+# each prints the depth of its subscriptions.
 _QOS_PROBE = """
 import sys
 import rclpy
+from flapping_flight.nodes.controller_node import ControllerNode
 from flapping_flight.nodes.marg_fusion_node import MargFusionNode
 from flapping_flight.nodes.position_fusion_node import PositionFusionNode
 rclpy.init(args=sys.argv)
-for cls in (MargFusionNode, PositionFusionNode):
+for cls in (MargFusionNode, PositionFusionNode, ControllerNode):
     node = cls()
     print({s.topic_name: s.qos_profile.depth for s in node.subscriptions})
     node.destroy_node()
@@ -136,18 +137,20 @@ rclpy.shutdown()
 """
 
 
-def test_qos_overrides_set_the_sensor_queues(ros_domain_id: int):
+def test_qos_overrides_set_the_sensor_queues():
     # A bag replayed on a loaded machine needs deeper queues than the sensor QoS's 10
     # (test_bag_replay_fusion.py); the standard parameters reach the nodes' raw subscriptions,
-    # a remapped topic by its remapped name.
+    # a remapped topic by its remapped name (on this test process's own ROS_DOMAIN_ID).
     out = subprocess.run(
         [str(BIN / 'python'), '-c', _QOS_PROBE, '--ros-args',
          '-p', 'qos_overrides./imu/data_raw.subscription.depth:=2000',
          '-p', 'qos_overrides./mocap/pose.subscription.depth:=300',
          '-p', 'qos_overrides./replay/imu/data.subscription.depth:=700',
+         '-p', 'qos_overrides./odom.subscription.depth:=400',
          '-r', 'imu/data:=/replay/imu/data'],
         capture_output=True, text=True, timeout=START)
     assert out.returncode == 0, out.stderr
-    marg, position = (ast.literal_eval(line) for line in out.stdout.splitlines())
+    marg, position, controller = (ast.literal_eval(line) for line in out.stdout.splitlines())
     assert marg == {'/imu/data_raw': 2000, '/imu/mag': 10}, out.stdout
     assert position == {'/mocap/pose': 300, '/replay/imu/data': 700}, out.stdout
+    assert controller['/odom'] == 400 and controller['/policy/residual'] == 10, out.stdout
