@@ -75,8 +75,8 @@ PLAY_MARGIN = 30.0        # s wall a playback may take beyond its own duration (
 # third attempt at 0.08x leaves the keep-last 10 queues 125 ms.
 SIM_PACES = (0.2, 0.14, 0.08)
 START_DELAY = 2.5         # s wall: the player's wait for discovery before the first message
-# Messages each replay node's subscriptions keep: 8 s of the 1 kHz IMU stream at the fastest
-# replay (0.24x), where the sensor QoS keeps 10 (40 ms).
+# Messages each replay node's subscriptions keep: 10 s of wall time of the 1 kHz (sim time) IMU
+# stream at the first replay's 0.2x, where the sensor QoS's 10 last 50 ms.
 QUEUE_DEPTH = 2000
 MOCAP_MARGIN = 0.1        # s: a pose is surely delivered this long after its capture (25 ms)
 

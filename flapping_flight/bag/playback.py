@@ -130,9 +130,9 @@ class PlaybackClock:
     machine, held): the bag time pauses for as long as the player was late, and the messages
     after keep their recorded spacing. Catching up instead publishes every message that came
     due during the stall at once, and that burst overruns keep-last subscribers (the sensor QoS
-    keeps 10). Under injected 20-120 ms stalls of both CPUs every replay into fusion nodes with
-    such queues lost samples, even at 0.08x; with this slip and 2000-deep queues none did
-    (test_bag_replay_fusion.py). ``slips`` and ``slipped_s`` count the slips.
+    keeps 10). Under injected 20-120 ms stalls of one or both CPUs every replay into fusion
+    nodes with such queues lost samples, even at 0.08x; with this slip and 2000-deep queues
+    none did (test_bag_replay_fusion.py). ``slips`` and ``slipped_s`` count the slips.
     """
 
     def __init__(self, bag_start_ns: int, start_offset_s: float, rate: float,
