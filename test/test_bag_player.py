@@ -133,8 +133,12 @@ def test_play_republishes_with_timing_and_clock(bag):
     executor.add_node(node)
     exe = Path(sys.executable).with_name('flapping-flight')
     cmd = [str(exe)] if exe.exists() else [sys.executable, '-m', 'flapping_flight.cli']
+    # --max-lag 1 s: on the recorded timeline throughout, a stall of the player caught up as
+    # rosbag2's does. With the default 2 ms the player slips instead (every later message a
+    # stall's length late: `test_a_late_player_slips_instead_of_bursting`), which at 30-47 %
+    # steal moved the median arrival 6 ms off the timeline.
     player = subprocess.Popen(cmd + ['play', str(bag), '--rate', '2.0', '--start-offset', '0.25',
-                                     '--remap', '/test/value:=/replay/value'],
+                                     '--max-lag', '1.0', '--remap', '/test/value:=/replay/value'],
                               cwd=ROOT, env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     try:
